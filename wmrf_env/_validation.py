@@ -1,0 +1,101 @@
+"""Boundary validation helpers: every error names the field, its value and the allowed range."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+
+def check_finite(name: str, value: float) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def check_positive(name: str, value: float) -> float:
+    v = check_finite(name, value)
+    if v <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return v
+
+
+def check_nonnegative(name: str, value: float) -> float:
+    v = check_finite(name, value)
+    if v < 0.0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return v
+
+
+def check_range(
+    name: str, value: float, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False
+) -> float:
+    v = check_finite(name, value)
+    bad_lo = v <= lo if lo_open else v < lo
+    bad_hi = v >= hi if hi_open else v > hi
+    if bad_lo or bad_hi:
+        lb = "(" if lo_open else "["
+        rb = ")" if hi_open else "]"
+        raise ValueError(f"{name} must be in {lb}{lo}, {hi}{rb}, got {value!r}")
+    return v
+
+
+def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    v = int(value)
+    if v < lo or (hi is not None and v > hi):
+        rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
+        raise ValueError(f"{name} must be an integer in {rng}, got {value!r}")
+    return v
+
+
+def as_vector(name: str, value: Any, size: int) -> np.ndarray:
+    """A finite float vector of exactly ``size`` entries (a scalar is not broadcast)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()!r}")
+    return arr
+
+
+def as_spd_matrix(name: str, value: Any, size: int) -> np.ndarray:
+    """A symmetric positive-definite matrix; a length-``size`` vector is taken as its diagonal."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (size,):
+        arr = np.diag(arr)
+    if arr.shape != (size, size):
+        raise ValueError(
+            f"{name} must have shape ({size}, {size}) or ({size},), got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()!r}")
+    if not np.allclose(arr, arr.T, rtol=1e-12, atol=1e-12):
+        raise ValueError(f"{name} must be symmetric, got {arr.tolist()!r}")
+    eig = np.linalg.eigvalsh(arr)
+    if eig.min() <= 0.0:
+        raise ValueError(
+            f"{name} must be positive definite (all eigenvalues > 0), "
+            f"got smallest eigenvalue {eig.min():.3g}"
+        )
+    return arr
+
+
+def from_mapping(cls: type, data: Mapping[str, Any], *, where: str | None = None) -> Any:
+    """Build a dataclass from a mapping, rejecting unknown keys by name."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        label = where or cls.__name__
+        raise ValueError(
+            f"unknown key(s) for {label}: {', '.join(unknown)}; valid keys: {', '.join(sorted(names))}"
+        )
+    return cls(**data)
