@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from baselines._scalar_loop import leader_period_scalar
 from baselines.atsmc import ATSMC, ATSMCConfig, ATSMCState
 from baselines.mpc import FollowerMPC, LeaderMPC, MPCConfig
 from wmrf_env.disturbances import Disturbance, split_disturbance
@@ -56,6 +57,7 @@ def leader_period(
     torque_offset: np.ndarray | None = None,
     log: dict[str, np.ndarray] | None = None,
     log_start: int = 0,
+    scalar_fast_path: bool = True,
 ) -> LeaderLoopState:
     """Run the ATSMC inner loop over one period ``[t0, t0 + T)``, batched.
 
@@ -63,7 +65,8 @@ def leader_period(
     plant (2)+(22) with ``method``. ``torque_offset`` (same shape as ``u``) is added to the
     ATSMC command before the plant (a torque-level residual); the actuator limit of the
     ATSMC config then still applies. ``log`` arrays of shape ``(n_total, ..., 2)`` receive
-    inner-step records at rows ``log_start ...``.
+    inner-step records at rows ``log_start ...``. An unbatched robot with a time-only
+    disturbance takes a scalar fast path with the same arithmetic (``scalar_fast_path``).
     """
     dt = atsmc.config.dt
     n = inner_steps(T, dt)
@@ -78,6 +81,13 @@ def leader_period(
     d_time, d_vel = split_disturbance(disturbance)
     t_all = t0 + tau[..., 0]
     F_time = None if d_time is None else d_time(t_all, vd_all)
+    if scalar_fast_path and robot.ndim == 1 and d_vel is None and method == "rk4":
+        r, E, F_hat = leader_period_scalar(
+            robot, ctrl.E, ctrl.F_hat, vd_all, zd_all, slope, F_time, atsmc, plant,
+            torque_offset, log, log_start,
+        )  # same arithmetic on Python floats (numpy overhead dominates 2-vectors)
+        z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
+        return LeaderLoopState(r, ATSMCState(E, F_hat), z_end, np.array(vd_new, dtype=float))
     for j in range(n):
         vd = vd_all[j]
         z = robot[..., [3, 2]]

@@ -1,0 +1,131 @@
+"""The ``wmrf`` command line: ``wmrf paper`` reproduces the paper's Section 4."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file and rename (never a partial file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if hasattr(x, "item"):
+        return x.item()
+    return x
+
+
+def cmd_paper(args: argparse.Namespace) -> int:
+    from baselines import paper
+
+    variants = tuple(args.variants.split(",")) if args.variants else paper.VARIANT_NAMES
+    if "paper" not in variants:
+        variants = ("paper",) + variants
+    by_name = {v.name: v for v in paper.VARIANTS}
+    unknown = [v for v in variants if v not in by_name]
+    if unknown:
+        print(
+            f"wmrf paper: unknown variant(s) {', '.join(unknown)}; "
+            f"valid: {', '.join(paper.VARIANT_NAMES)}",
+            file=sys.stderr,
+        )
+        return 2
+    figures = not args.no_figures
+    if figures:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print(
+                "wmrf paper: figures need matplotlib: pip install 'wmrf-env[plot]' "
+                "(or pass --no-figures)",
+                file=sys.stderr,
+            )
+            return 2
+    out = Path(args.out)
+    n_runs = 2 * len(variants)
+    counter = {"i": 0}
+    t_start = time.perf_counter()
+
+    def progress(label: str) -> None:
+        counter["i"] += 1
+        el = time.perf_counter() - t_start
+        print(f"[{counter['i']}/{n_runs}] {label}  ({el:.1f} s)", file=sys.stderr, flush=True)
+
+    runs = paper.run_all(variants, progress=progress)
+    metrics = {v: {k: m for k, (_, m) in d.items()} for v, d in runs.items()}
+    wall = time.perf_counter() - t_start
+    descr = {v: by_name[v].description for v in variants}
+    payload = {
+        "scenario": "paper Section 4 (PAPER_NOTES conventions)",
+        "wall_time_s": wall,
+        "variants": descr,
+        "metrics": metrics,
+        "claims": {v: paper.claims_table(metrics, v) for v in variants},
+    }
+    payload = _jsonable(payload)
+    atomic_write_text(out / "metrics.json", json.dumps(payload, indent=2))
+    atomic_write_text(out / "claims.md", paper.claims_markdown(metrics, descr))
+    files = [str(out / "metrics.json"), str(out / "claims.md")]
+    if figures:
+        from baselines.plots import paper_figures
+
+        print("writing figures ...", file=sys.stderr, flush=True)
+        files += paper_figures(runs["paper"]["with"][0], runs["paper"]["without"][0], out)
+    if args.json:
+        print(json.dumps(payload, indent=2))
+        return 0
+    rows = paper.claims_table(metrics, "paper")
+    print(f"\nwmrf paper: {n_runs} closed-loop runs of 40 s in {wall:.1f} s -> {out}/")
+    print(f"\n{'claim':<66} {'holds':>5}")
+    for r in rows:
+        print(f"{r['claim'][:66]:<66} {'yes' if r['holds'] else 'no':>5}")
+        print(f"    measured: {r['measured']}")
+    print(f"\nfull table with sensitivity variants: {out / 'claims.md'}")
+    print(f"files: {len(files)} written ({', '.join(Path(f).name for f in files[:3])}, ...)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="wmrf", description="wmrf-env command line")
+    sub = p.add_subparsers(dest="command", required=True)
+    pp = sub.add_parser("paper", help="reproduce the paper's Section 4 (figures, metrics, claims)")
+    pp.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
+    pp.add_argument("--json", action="store_true", help="print the metrics JSON to stdout")
+    pp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    pp.add_argument(
+        "--variants",
+        default="",
+        help="comma-separated sensitivity variants (default: all); 'paper' always runs",
+    )
+    pp.set_defaults(func=cmd_paper)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
