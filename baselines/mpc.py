@@ -333,6 +333,8 @@ class CondensedMPC:
         """Forget the previous plan (the solver stays built; its warm start is kept)."""
         self._plan: np.ndarray | None = None
         self._plan_age = 0
+        self.last_prediction: np.ndarray | None = None
+        self.last_slack = 0.0
 
     # -- one solve ----------------------------------------------------------------------------
     def _solve_qp(
@@ -390,7 +392,7 @@ class CondensedMPC:
                 self._solver.update(Px=Px_list[self._P_perm], q=q, l=lo, u=hi)
             else:
                 self._solver.update(Px=Px_list[self._P_perm], Ax=Ax, q=q, l=lo, u=hi)
-            res = self._solver.solve()
+            res = self._solver.solve(raise_error=False)
             status = int(res.info.status_val)
             x = res.x
             iters, solve_time = int(res.info.iter), float(res.info.run_time)
@@ -405,7 +407,11 @@ class CondensedMPC:
 
         ok = status in ACCEPTED_STATUSES and x is not None and np.all(np.isfinite(x[:nz]))
         if ok:
-            plan = np.array(x[:nz]).reshape(Nc, 2)
+            dU = np.array(x[:nz])
+            # Predicted outputs (error coordinates) and slack of the accepted plan.
+            self.last_prediction = (free + Psi @ dU).reshape(cfg.Np, 3)
+            self.last_slack = float(x[nz]) if self.soft_outputs else 0.0
+            plan = dU.reshape(Nc, 2)
             self._plan, self._plan_age = plan, 0
             du = plan[0]
             d.fallback.append("")

@@ -197,7 +197,14 @@ def test_stronger_right_wheel_turns_anticlockwise():
     assert state[2] > 0  # heading turned anticlockwise
     assert state[1] > 0  # moving forward along +x it veers to +y (left)
     # mirrored torques turn the other way by the same amount
-    mirror = step_robot(np.zeros(6), wheel_torques_to_inputs(0.4, 1.0, params), np.zeros(2), 1.0, params, substeps=100)
+    mirror = step_robot(
+        np.zeros(6),
+        wheel_torques_to_inputs(0.4, 1.0, params),
+        np.zeros(2),
+        1.0,
+        params,
+        substeps=100,
+    )
     assert_allclose(mirror * [1, -1, -1, 1, 1, -1], state, atol=1e-14)
 
 
@@ -211,7 +218,9 @@ def test_wheel_torque_mapping_round_trip():
     assert_allclose(tr2, tr, atol=1e-13)
     assert_allclose(tl2, tl, atol=1e-13)
     u = rng.uniform(-50, 50, (100, 2))
-    assert_allclose(wheel_torques_to_inputs(*inputs_to_wheel_torques(u, params), params), u, atol=1e-12)
+    assert_allclose(
+        wheel_torques_to_inputs(*inputs_to_wheel_torques(u, params), params), u, atol=1e-12
+    )
 
 
 def test_inertia_diag_and_scaled():
@@ -282,12 +291,23 @@ def test_step_robot_batch_matches_single(method):
     F = rng.uniform(-2, 2, (n, 2))
     batched = step_robot(state, u, F, 0.05, params, substeps=4, method=method)
     single = np.array(
-        [step_robot(state[i], u[i], F[i], 0.05, params, substeps=4, method=method) for i in range(n)]
+        [
+            step_robot(state[i], u[i], F[i], 0.05, params, substeps=4, method=method)
+            for i in range(n)
+        ]
     )
     # element-wise arithmetic: identical up to (possible) SIMD differences in sin/cos
     assert_allclose(batched, single, rtol=1e-14, atol=1e-14)
     # extra leading axes
-    batched2 = step_robot(state.reshape(4, 4, 6), u.reshape(4, 4, 2), F.reshape(4, 4, 2), 0.05, params, substeps=4, method=method)
+    batched2 = step_robot(
+        state.reshape(4, 4, 6),
+        u.reshape(4, 4, 2),
+        F.reshape(4, 4, 2),
+        0.05,
+        params,
+        substeps=4,
+        method=method,
+    )
     assert_allclose(batched2.reshape(n, 6), batched, rtol=1e-14, atol=1e-14)
 
 
@@ -304,7 +324,9 @@ def test_step_kinematics_batch_matches_single():
 
 
 def test_sig_function():
-    assert_allclose(sig(np.array([-8.0, 0.0, 8.0, 0.25]), 1.0 / 3.0), [-2.0, 0.0, 2.0, 0.25 ** (1 / 3)])
+    assert_allclose(
+        sig(np.array([-8.0, 0.0, 8.0, 0.25]), 1.0 / 3.0), [-2.0, 0.0, 2.0, 0.25 ** (1 / 3)]
+    )
     x = np.linspace(-3, 3, 61)
     for a in (0.2, 0.5, 0.9):
         assert_allclose(sig(-x, a), -sig(x, a), atol=1e-15)  # odd
@@ -323,28 +345,31 @@ def lemma_closed_form(x0, k, alpha, t):
 @pytest.mark.parametrize("alpha, k", [(0.5, 2.0), (0.3, 1.0), (0.7, 3.0)])
 @pytest.mark.parametrize("method", ["rk4", "euler"])
 def test_lemma_3_2_finite_time_convergence(alpha, k, method):
+    """``x' = -k sig^alpha(x)`` integrated with a fine step follows the closed form (23) and
+    settles at ``T = |x0|^(1-alpha) / (k (1-alpha))``."""
     x0 = np.array([1.5, -0.8, 3.0, -0.05])
     T = np.abs(x0) ** (1 - alpha) / (k * (1 - alpha))
-    h = 1e-3 if method == "rk4" else 1e-4
-    t_end = 1.5 * T.max()
-    n = int(math.ceil(t_end / h))
+    h = 1e-3 if method == "rk4" else 2e-4
+    n = int(math.ceil(1.5 * T.max() / h))
     f = lambda x: -k * sig(x, alpha)
-    x = x0.copy()
-    max_err = np.zeros_like(x0)
-    tail = np.zeros_like(x0)  # max |x| after the settling time
-    for i in range(1, n + 1):
-        x = integrate(f, x, h, method=method)
-        t = i * h
-        max_err = np.maximum(max_err, np.abs(x - lemma_closed_form(x0, k, alpha, t)))
-        tail = np.where(t >= T + 10 * h, np.maximum(tail, np.abs(x)), tail)
-    # chattering after convergence is of the size where one step of -k sig(x) overshoots x
+    xs = [x0]
+    for _ in range(n):
+        xs.append(integrate(f, xs[-1], h, method=method))
+    xs = np.array(xs)
+    t = h * np.arange(n + 1)[:, None]
+    exact = lemma_closed_form(x0, k, alpha, t)
+    # after convergence the iterate chatters at the size where one step overshoots x
     chatter = (k * h) ** (1.0 / (1.0 - alpha))
-    assert np.all(tail <= 10 * chatter + 1e-12), (tail, chatter)
-    scale = 10 * chatter + (2e-5 if method == "rk4" else 2e-3) * np.abs(x0)
-    assert np.all(max_err <= scale), (max_err, scale)
-    # the settling time is finite and matches T: well before T the state is still far from 0
-    early = lemma_closed_form(x0, k, alpha, 0.5 * T)
-    assert np.all(np.abs(early) > 0.1 * np.abs(x0))
+    after = t >= T + 10 * h
+    assert np.all(np.abs(xs[after]) <= 10 * chatter), (np.abs(xs * after).max(0), chatter)
+    rel = 2e-5 if method == "rk4" else 5e-4
+    err = np.abs(xs - exact).max(axis=0)
+    assert np.all(err <= 10 * chatter + rel * np.abs(x0)), (err, chatter)
+    # and not earlier: at 0.9 T the state is still well away from 0
+    i = np.round(0.9 * T / h).astype(int)
+    x_09 = xs[i, np.arange(x0.size)]
+    assert np.all(np.abs(x_09) > 0.5 * np.abs(lemma_closed_form(x0, k, alpha, 0.9 * T)))
+    assert np.all(np.sign(x_09) == np.sign(x0))
 
 
 def test_lemma_3_2_settling_time_formula():
@@ -359,7 +384,9 @@ def test_lemma_3_2_settling_time_formula():
     # and it solves the ODE: x' = -k sig(x) (central differences away from T)
     h = 1e-6
     tt = np.linspace(0.05 * T, 0.95 * T, 50)
-    fd = (lemma_closed_form(x0, k, alpha, tt + h) - lemma_closed_form(x0, k, alpha, tt - h)) / (2 * h)
+    fd = (lemma_closed_form(x0, k, alpha, tt + h) - lemma_closed_form(x0, k, alpha, tt - h)) / (
+        2 * h
+    )
     assert_allclose(fd, -k * sig(lemma_closed_form(x0, k, alpha, tt), alpha), rtol=1e-6)
 
 

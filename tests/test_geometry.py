@@ -189,7 +189,9 @@ def test_formation_rhs_matches_kinematics_finite_difference(d):
 def test_formation_rhs_hand_values():
     # follower straight behind the leader (psi = pi), same heading, same speed: steady formation
     X = np.array([2.0, np.pi, 0.0])
-    assert_allclose(formation_rhs(X, np.array([1.5, 0.0]), np.array([1.5, 0.0]), 0.1), 0, atol=1e-15)
+    assert_allclose(
+        formation_rhs(X, np.array([1.5, 0.0]), np.array([1.5, 0.0]), 0.1), 0, atol=1e-15
+    )
     # leader at rest, follower driving straight at the leader's rear axle: rho shrinks at v_f
     X = np.array([2.0, np.pi, 0.0])
     assert_allclose(
@@ -212,12 +214,16 @@ def test_formation_jacobians_match_finite_differences(d):
     for j in range(3):
         e = np.zeros(3)
         e[j] = h
-        A_fd[:, :, j] = (formation_rhs(X + e, vel_f, vel_l, d) - formation_rhs(X - e, vel_f, vel_l, d)) / (2 * h)
+        A_fd[:, :, j] = (
+            formation_rhs(X + e, vel_f, vel_l, d) - formation_rhs(X - e, vel_f, vel_l, d)
+        ) / (2 * h)
     B_fd = np.empty((n, 3, 2))
     for j in range(2):
         e = np.zeros(2)
         e[j] = h
-        B_fd[:, :, j] = (formation_rhs(X, vel_f + e, vel_l, d) - formation_rhs(X, vel_f - e, vel_l, d)) / (2 * h)
+        B_fd[:, :, j] = (
+            formation_rhs(X, vel_f + e, vel_l, d) - formation_rhs(X, vel_f - e, vel_l, d)
+        ) / (2 * h)
     assert_allclose(A, A_fd, rtol=1e-6, atol=1e-7)
     assert_allclose(B, B_fd, rtol=1e-6, atol=1e-7)
 
@@ -228,7 +234,9 @@ def test_formation_rhs_is_affine_in_follower_input():
     _, X, vel_l, vel_f = _random_setup(rng, 50)
     _, B = formation_jacobians(X, vel_f, vel_l, 0.1)
     f0 = formation_rhs(X, np.zeros_like(vel_f), vel_l, 0.1)
-    assert_allclose(formation_rhs(X, vel_f, vel_l, 0.1), f0 + (B @ vel_f[..., None])[..., 0], atol=1e-12)
+    assert_allclose(
+        formation_rhs(X, vel_f, vel_l, 0.1), f0 + (B @ vel_f[..., None])[..., 0], atol=1e-12
+    )
 
 
 # --------------------------------------------------------------------------- formation_error
@@ -239,9 +247,13 @@ def test_formation_error_wraps_angles_only():
     Xd = np.array([1.0, -np.pi + 0.1, np.pi - 0.1])
     # rho is a distance: a difference of 9 m must not be wrapped
     assert_allclose(formation_error(X, Xd), [9.0, -0.2, 0.2], atol=1e-12)
-    assert_allclose(formation_error([1.0, 0.3, -0.2], [1.5, 0.1, 0.4]), [-0.5, 0.2, -0.6], atol=1e-15)
+    assert_allclose(
+        formation_error([1.0, 0.3, -0.2], [1.5, 0.1, 0.4]), [-0.5, 0.2, -0.6], atol=1e-15
+    )
     # a full turn difference is no error
-    assert_allclose(formation_error([2.0, 0.5 + 2 * np.pi, -4 * np.pi], [2.0, 0.5, 0.0]), 0.0, atol=1e-12)
+    assert_allclose(
+        formation_error([2.0, 0.5 + 2 * np.pi, -4 * np.pi], [2.0, 0.5, 0.0]), 0.0, atol=1e-12
+    )
 
 
 def test_formation_error_batched_range():

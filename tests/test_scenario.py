@@ -1,0 +1,157 @@
+"""Closed-loop paper scenario, its metrics and the ``wmrf paper`` command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from baselines.paper import VARIANTS, claims_table, measure, settling_time
+from baselines.scenario import ScenarioConfig, initial_follower_poses, paper_scenario, simulate
+from wmrf_env.formation import poses_to_formation
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    return {c: simulate(paper_scenario(c)) for c in (True, False)}
+
+
+def test_initial_state_follows_paper(paper_runs):
+    res = paper_runs[True]
+    np.testing.assert_allclose(res.leader[0, :3], [11.0, -1.0, np.pi / 7])
+    np.testing.assert_allclose(res.leader_error[0], [1.0, -1.0, np.pi / 7], atol=1e-12)
+    X0 = poses_to_formation(res.leader[0, None, :3], res.followers[0], 0.1)
+    np.testing.assert_allclose(X0, [[3, 7 * np.pi / 12, np.pi / 10], [3, -7 * np.pi / 12, -np.pi / 10]])
+    assert np.all(res.leader[0, 4:] == 0.0)
+
+
+def test_paper_bound_leader_errors_within_005_after_5s(paper_runs):
+    # Fig. 5 bound: errors within 0.05 after about 5 s.
+    res = paper_runs[True]
+    assert np.abs(res.leader_error[res.t >= 5.0]).max() <= 0.05
+    # Fig. 7: formation distance error small
+    assert np.abs(res.formation_error[res.t >= 5.0][..., 0]).max() <= 0.05
+
+
+def test_all_solves_succeed_in_paper_scenario(paper_runs):
+    d = paper_runs[True].diagnostics
+    assert d["leader_mpc"]["status_counts"] == {"solved": 400}
+    for f in d["follower_mpc"]:
+        assert f["status_counts"] == {"solved": 400}
+        assert f["fallback_counts"] == {"shifted_plan": 0, "safe_stop": 0}
+
+
+def test_without_compensation_estimate_is_zero_and_with_it_is_not(paper_runs):
+    assert np.all(paper_runs[False].inner["F_hat"] == 0.0)
+    assert np.abs(paper_runs[True].inner["F_hat"]).max() > 0.5
+
+
+def test_compensation_matters_when_switching_gain_is_below_the_bumps():
+    v = {x.name: x for x in VARIANTS}["small_Kv"]
+    dev = {}
+    for comp in (True, False):
+        m = measure(simulate(v.config(comp)))
+        dev[comp] = m["bumps"]["f_v"]["position_deviation_max_m"]
+    assert dev[False] > 3.0 * dev[True]
+
+
+def test_leader_model_with_d_removes_steady_offset():
+    base = simulate(paper_scenario(True, duration=15.0))
+    with_d = simulate(
+        paper_scenario(True, duration=15.0, mpc=paper_scenario().mpc.__class__(include_d=True))
+    )
+    late = base.t >= 8.0
+    off_base = np.hypot(*base.leader_error[late, :2].T).max()
+    off_d = np.hypot(*with_d.leader_error[late, :2].T).max()
+    assert off_base > 0.01  # the ~0.02 m offset of the point-mass model (PAPER_NOTES)
+    assert off_d < 0.3 * off_base
+
+
+def test_closed_loop_is_deterministic():
+    a = simulate(paper_scenario(True, duration=3.0))
+    b = simulate(paper_scenario(True, duration=3.0))
+    assert np.array_equal(a.leader, b.leader)
+    assert np.array_equal(a.followers, b.followers)
+    for k in a.inner:
+        assert np.array_equal(a.inner[k], b.inner[k])
+
+
+def test_settling_time_hand_computed():
+    t = np.arange(6.0)
+    e = np.array([[1.0], [0.5], [0.01], [0.2], [0.01], [0.0]])
+    assert settling_time(t, e, 0.05) == 4.0
+    assert settling_time(t, np.zeros((6, 1)), 0.05) == 0.0
+    assert settling_time(t, np.ones((6, 1)), 0.05) is None
+
+
+def test_measure_and_claims_structure(paper_runs):
+    m = {"paper": {"with": measure(paper_runs[True]), "without": measure(paper_runs[False])}}
+    rows = claims_table(m, "paper")
+    assert len(rows) == 11
+    assert all(isinstance(r["holds"], bool) for r in rows)
+    b = m["paper"]["with"]["bumps"]["f_v"]
+    # oracle: the peak estimate error can't exceed the bump plus the sinusoid and bias
+    assert 0.0 < b["estimate_error_peak_N"] <= 20.4 + 1e-9 + abs(
+        paper_runs[True].inner["F_hat"][:, 0]
+    ).max()
+
+
+def test_initial_follower_poses_round_trip():
+    cfg = ScenarioConfig()
+    fp = initial_follower_poses(cfg)
+    X = poses_to_formation(np.asarray(cfg.leader_pose)[None], fp, cfg.plant.d)
+    np.testing.assert_allclose(X, cfg.initial_formation, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kw,field",
+    [
+        (dict(duration=0.0), "duration"),
+        (dict(integrator="rk45"), "method"),
+        (dict(follower_substeps=0), "follower_substeps"),
+        (dict(desired=((1.0, 0.0),)), "desired"),
+        (dict(initial_formation=((3.0, 0.0, 0.0),)), "initial_formation"),
+        (dict(follower_u_ref=((1.0, 0.0),)), "follower_u_ref"),
+    ],
+)
+def test_invalid_scenario_names_field(kw, field):
+    with pytest.raises(ValueError, match=field):
+        ScenarioConfig(**kw)
+
+
+def test_unknown_keys_rejected_by_from_mapping():
+    from wmrf_env._validation import from_mapping
+
+    with pytest.raises(ValueError, match="bogus"):
+        from_mapping(ScenarioConfig, {"duration": 5.0, "bogus": 1})
+
+
+def test_cli_paper_json_and_files(tmp_path, capsys):
+    from wmrf_env.cli import main
+
+    rc = main(["paper", "--variants", "paper", "--no-figures", "--json", "--out", str(tmp_path)])
+    assert rc == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert set(payload["metrics"]["paper"]) == {"with", "without"}
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk["claims"] == payload["claims"]
+    text = (tmp_path / "claims.md").read_text()
+    assert "| claim | paper | measured | holds |" in text
+
+
+def test_cli_rejects_unknown_variant(tmp_path, capsys):
+    from wmrf_env.cli import main
+
+    assert main(["paper", "--variants", "nope", "--out", str(tmp_path)]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def test_cli_paper_writes_figures(tmp_path):
+    pytest.importorskip("matplotlib")
+    from wmrf_env.cli import main
+
+    assert main(["paper", "--variants", "paper", "--out", str(tmp_path)]) == 0
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert len(pngs) == 10
+    assert all((tmp_path / p).stat().st_size > 10_000 for p in pngs)
