@@ -61,7 +61,7 @@ def leader_period_scalar(
     F_l = F_time.tolist()
     n = len(vd_l)
     keep = log is not None
-    r_u, r_ur, r_s, r_fh, r_fb, r_vel = [], [], [], [], [], []
+    r_u, r_ur, r_s, r_fh, r_vel = [], [], [], [], []
     cos, sin = math.cos, math.sin
     for j in range(n):
         vd0, vd1 = vd_l[j]

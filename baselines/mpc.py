@@ -106,6 +106,7 @@ class MPCConfig:
     max_iter: int = 4000
     time_limit: float = 0.0  # s, 0 = none
     polish: bool = False
+    scaling: int = 10  # OSQP's Ruiz scaling iterations (0 = off: ~40% faster here, see docs)
 
     def __post_init__(self) -> None:
         check_positive("T", self.T)
@@ -130,6 +131,7 @@ class MPCConfig:
         check_positive("eps_rel", self.eps_rel)
         check_int("max_iter", self.max_iter, 1)
         check_nonnegative("time_limit", self.time_limit)
+        check_int("scaling", self.scaling, 0, 100)
 
     @property
     def u_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -316,6 +318,7 @@ class CondensedMPC:
             eps_rel=cfg.eps_rel,
             max_iter=cfg.max_iter,
             polishing=cfg.polish,
+            scaling=cfg.scaling,
         )
         if cfg.time_limit > 0.0:
             settings["time_limit"] = cfg.time_limit

@@ -150,7 +150,10 @@ def run_all(
     *,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, dict[str, tuple[SimResult, dict]]]:
-    """Run each variant with and without compensation: ``{variant: {"with"|"without": (res, m)}}``."""
+    """Run each variant with and without compensation.
+
+    Returns ``{variant: {"with" | "without": (result, metrics)}}``.
+    """
     by_name = {v.name: v for v in VARIANTS}
     unknown = [v for v in variants if v not in by_name]
     if unknown:
@@ -279,8 +282,7 @@ def claims_markdown(metrics: dict[str, dict[str, dict]], variant_descriptions: d
             "|---|---|---|---|",
         ]
         for r in claims_table(metrics, variant):
-            lines.append(
-                f"| {r['claim']} | {r['paper']} | {r['measured']} | {'yes' if r['holds'] else 'no'} |"
-            )
+            holds = "yes" if r["holds"] else "no"
+            lines.append(f"| {r['claim']} | {r['paper']} | {r['measured']} | {holds} |")
         lines.append("")
     return "\n".join(lines)

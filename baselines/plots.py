@@ -14,9 +14,7 @@ def _plt():
     try:
         import matplotlib
     except ImportError as exc:  # pragma: no cover - exercised without the extra
-        raise ImportError(
-            "figures need matplotlib: pip install 'wmrf-env[plot]'"
-        ) from exc
+        raise ImportError("figures need matplotlib: pip install 'wmrf-env[plot]'") from exc
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -36,8 +34,13 @@ def fig_trajectory(res: SimResult, title: str, path: Path) -> str:
     ax.plot(res.ref_pose[:, 0], res.ref_pose[:, 1], "k--", lw=1, label="reference")
     ax.plot(res.leader[:, 0], res.leader[:, 1], "C0", lw=1.5, label="leader")
     for i in range(res.followers.shape[1]):
-        ax.plot(res.followers[:, i, 0], res.followers[:, i, 1], f"C{i + 1}", lw=1.2,
-                label=f"follower {i + 1}")
+        ax.plot(
+            res.followers[:, i, 0],
+            res.followers[:, i, 1],
+            f"C{i + 1}",
+            lw=1.2,
+            label=f"follower {i + 1}",
+        )
     starts = [res.leader[0, :2]] + [res.followers[0, i, :2] for i in range(res.followers.shape[1])]
     ends = [res.leader[-1, :2]] + [res.followers[-1, i, :2] for i in range(res.followers.shape[1])]
     for j, (s, e) in enumerate(zip(starts, ends)):
@@ -125,8 +128,9 @@ def fig_follower_velocity(res: SimResult, path: Path) -> str:
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.0), sharex=True)
     for j, (ax, lab) in enumerate(zip(axes, ("v (m/s)", r"$\omega$ (rad/s)"))):
         for i in range(res.follower_cmd.shape[1]):
-            ax.step(res.t, res.follower_cmd[:, i, j], where="post", lw=1.2,
-                    label=f"follower {i + 1}")
+            ax.step(
+                res.t, res.follower_cmd[:, i, j], where="post", lw=1.2, label=f"follower {i + 1}"
+            )
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -179,18 +183,36 @@ def fig_control(res: SimResult, path: Path) -> str:
 def paper_figures(with_res: SimResult, without_res: SimResult, outdir: Path) -> list[str]:
     outdir.mkdir(parents=True, exist_ok=True)
     return [
-        fig_trajectory(with_res, "Trajectory tracking with compensation (cf. Fig. 3)",
-                       outdir / "fig03_trajectory_with.png"),
-        fig_trajectory(without_res, "Trajectory tracking without compensation (cf. Fig. 4)",
-                       outdir / "fig04_trajectory_without.png"),
-        fig_leader_errors(with_res, "Leader tracking errors with compensation (cf. Fig. 5)",
-                          outdir / "fig05_leader_errors_with.png"),
-        fig_leader_errors(without_res, "Leader tracking errors without compensation (cf. Fig. 6)",
-                          outdir / "fig06_leader_errors_without.png"),
-        fig_formation_errors(with_res, "Formation errors with compensation (cf. Fig. 7)",
-                             outdir / "fig07_formation_errors_with.png"),
-        fig_formation_errors(without_res, "Formation errors without compensation (cf. Fig. 8)",
-                             outdir / "fig08_formation_errors_without.png"),
+        fig_trajectory(
+            with_res,
+            "Trajectory tracking with compensation (cf. Fig. 3)",
+            outdir / "fig03_trajectory_with.png",
+        ),
+        fig_trajectory(
+            without_res,
+            "Trajectory tracking without compensation (cf. Fig. 4)",
+            outdir / "fig04_trajectory_without.png",
+        ),
+        fig_leader_errors(
+            with_res,
+            "Leader tracking errors with compensation (cf. Fig. 5)",
+            outdir / "fig05_leader_errors_with.png",
+        ),
+        fig_leader_errors(
+            without_res,
+            "Leader tracking errors without compensation (cf. Fig. 6)",
+            outdir / "fig06_leader_errors_without.png",
+        ),
+        fig_formation_errors(
+            with_res,
+            "Formation errors with compensation (cf. Fig. 7)",
+            outdir / "fig07_formation_errors_with.png",
+        ),
+        fig_formation_errors(
+            without_res,
+            "Formation errors without compensation (cf. Fig. 8)",
+            outdir / "fig08_formation_errors_without.png",
+        ),
         fig_leader_velocity(with_res, outdir / "fig09_leader_velocity.png"),
         fig_follower_velocity(with_res, outdir / "fig10_follower_velocity.png"),
         fig_estimate(with_res, outdir / "fig11_disturbance_estimate.png"),

@@ -83,8 +83,18 @@ def leader_period(
     F_time = None if d_time is None else d_time(t_all, vd_all)
     if scalar_fast_path and robot.ndim == 1 and d_vel is None and method == "rk4":
         r, E, F_hat = leader_period_scalar(
-            robot, ctrl.E, ctrl.F_hat, vd_all, zd_all, slope, F_time, atsmc, plant,
-            torque_offset, log, log_start,
+            robot,
+            ctrl.E,
+            ctrl.F_hat,
+            vd_all,
+            zd_all,
+            slope,
+            F_time,
+            atsmc,
+            plant,
+            torque_offset,
+            log,
+            log_start,
         )  # same arithmetic on Python floats (numpy overhead dominates 2-vectors)
         z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
         return LeaderLoopState(r, ATSMCState(E, F_hat), z_end, np.array(vd_new, dtype=float))
@@ -158,7 +168,8 @@ class ReferenceController:
             follower_u_ref = np.asarray(follower_u_ref, dtype=float)
             if follower_u_ref.shape != (len(desired), 2):
                 raise ValueError(
-                    f"follower_u_ref must have shape ({len(desired)}, 2), got {follower_u_ref.shape}"
+                    f"follower_u_ref must have shape ({len(desired)}, 2), "
+                    f"got {follower_u_ref.shape}"
                 )
         self.followers = [
             FollowerMPC(desired[i], fcfg, None if follower_u_ref is None else follower_u_ref[i])

@@ -140,9 +140,7 @@ def simulate(cfg: ScenarioConfig, *, progress=None) -> SimResult:
     lp0 = np.asarray(cfg.leader_pose, dtype=float)
     robot = initial_robot_state(lp0)
     fposes = initial_follower_poses(cfg)
-    loop = LeaderLoopState(
-        robot, ctrl.atsmc.initial_state(), robot[[3, 2]].copy(), np.zeros(2)
-    )
+    loop = LeaderLoopState(robot, ctrl.atsmc.initial_state(), robot[[3, 2]].copy(), np.zeros(2))
 
     t = np.arange(K + 1) * T
     leader = np.empty((K + 1, 6))

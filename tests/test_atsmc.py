@@ -17,7 +17,9 @@ P = RobotParams()
 def _run(cfg, dist, seconds, vd=(1.0, 0.2), robot0=None, batch=()):
     a = ATSMC(P.inertia_diag, cfg)
     robot = initial_robot_state(np.zeros(batch + (3,))) if robot0 is None else robot0
-    loop = LeaderLoopState(robot, a.initial_state(batch), robot[..., [3, 2]].copy(), np.zeros(batch + (2,)))
+    loop = LeaderLoopState(
+        robot, a.initial_state(batch), robot[..., [3, 2]].copy(), np.zeros(batch + (2,))
+    )
     n_per = int(round(0.1 / cfg.dt))
     K = int(round(seconds / 0.1))
     log = {k: np.zeros((K * n_per,) + batch + (2,)) for k in INNER_LOG_KEYS}
@@ -115,8 +117,17 @@ def test_scalar_fast_path_equals_batched_numpy_path(cfg):
         vd = rng.uniform(0, 2, 2)
         for i, fast in enumerate((True, False)):
             loops[i] = leader_period(
-                loops[i], vd, 11 + 0.1 * k, 0.1, a, P, PaperDisturbance(),
-                torque_offset=offset, log=logs[i], log_start=k * n, scalar_fast_path=fast,
+                loops[i],
+                vd,
+                11 + 0.1 * k,
+                0.1,
+                a,
+                P,
+                PaperDisturbance(),
+                torque_offset=offset,
+                log=logs[i],
+                log_start=k * n,
+                scalar_fast_path=fast,
             )
     # Same arithmetic; numpy may fuse a multiply-add differently, so allow a few ulps.
     np.testing.assert_allclose(loops[0].robot, loops[1].robot, rtol=1e-12, atol=1e-12)

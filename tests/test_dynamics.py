@@ -247,7 +247,7 @@ def test_inertia_diag_and_scaled():
         ({"R": -0.25}, "R"),
         ({"d": -0.1}, "d"),
         ({"d": float("nan")}, "d"),
-        ({"J": 0.06, "m": 6.0, "d": 0.1}, "J"),  # J == m d^2
+        ({"J": 1.0, "m": 4.0, "d": 0.5}, "J"),  # J == m d^2 exactly (all representable)
         ({"J": 0.05, "m": 6.0, "d": 0.1}, "J"),  # J < m d^2
         ({"m": "heavy"}, "m"),
     ],

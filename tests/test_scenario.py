@@ -22,7 +22,9 @@ def test_initial_state_follows_paper(paper_runs):
     np.testing.assert_allclose(res.leader[0, :3], [11.0, -1.0, np.pi / 7])
     np.testing.assert_allclose(res.leader_error[0], [1.0, -1.0, np.pi / 7], atol=1e-12)
     X0 = poses_to_formation(res.leader[0, None, :3], res.followers[0], 0.1)
-    np.testing.assert_allclose(X0, [[3, 7 * np.pi / 12, np.pi / 10], [3, -7 * np.pi / 12, -np.pi / 10]])
+    np.testing.assert_allclose(
+        X0, [[3, 7 * np.pi / 12, np.pi / 10], [3, -7 * np.pi / 12, -np.pi / 10]]
+    )
     assert np.all(res.leader[0, 4:] == 0.0)
 
 
@@ -92,9 +94,11 @@ def test_measure_and_claims_structure(paper_runs):
     assert all(isinstance(r["holds"], bool) for r in rows)
     b = m["paper"]["with"]["bumps"]["f_v"]
     # oracle: the peak estimate error can't exceed the bump plus the sinusoid and bias
-    assert 0.0 < b["estimate_error_peak_N"] <= 20.4 + 1e-9 + abs(
-        paper_runs[True].inner["F_hat"][:, 0]
-    ).max()
+    assert (
+        0.0
+        < b["estimate_error_peak_N"]
+        <= 20.4 + 1e-9 + abs(paper_runs[True].inner["F_hat"][:, 0]).max()
+    )
 
 
 def test_initial_follower_poses_round_trip():

@@ -96,6 +96,7 @@ def from_mapping(cls: type, data: Mapping[str, Any], *, where: str | None = None
     if unknown:
         label = where or cls.__name__
         raise ValueError(
-            f"unknown key(s) for {label}: {', '.join(unknown)}; valid keys: {', '.join(sorted(names))}"
+            f"unknown key(s) for {label}: {', '.join(unknown)}; "
+            f"valid keys: {', '.join(sorted(names))}"
         )
     return cls(**data)

@@ -90,7 +90,7 @@ def integrate(
     substeps: int = 1,
     method: Method = "rk4",
 ) -> np.ndarray:
-    """Advance ``x`` by ``dt`` in ``substeps`` equal fixed steps, with ``args`` held (zero-order hold)."""
+    """Advance ``x`` by ``dt`` in ``substeps`` fixed steps, ``args`` held (zero-order hold)."""
     step = _STEPPERS[check_method(method)]
     h = dt / substeps
     for _ in range(substeps):
@@ -132,7 +132,9 @@ def step_robot(
     :func:`rk4_step` on :func:`robot_rhs`, with fewer array operations).
     """
     if check_method(method) == "euler":
-        return integrate(robot_rhs, state, dt, u, disturbance, params, substeps=substeps, method=method)
+        return integrate(
+            robot_rhs, state, dt, u, disturbance, params, substeps=substeps, method=method
+        )
     h = dt / substeps
     acc = (u - disturbance) / params.inertia_diag
     d = params.d

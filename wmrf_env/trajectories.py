@@ -15,7 +15,6 @@ continuous ``theta_0 + w t`` as in eq. (32).
 from __future__ import annotations
 
 import abc
-
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -184,7 +183,9 @@ class RandomSmooth(Trajectory):
         n = len(self.freqs)
         for f in ("amps_x", "amps_y", "phases_x", "phases_y"):
             if len(getattr(self, f)) != n:
-                raise ValueError(f"{f} must have {n} entries like freqs, got {len(getattr(self, f))}")
+                raise ValueError(
+                    f"{f} must have {n} entries like freqs, got {len(getattr(self, f))}"
+                )
         if sum(abs(a) * w for a, w in zip(self.amps_x, self.freqs)) > 0.5 * self.speed + 1e-12:
             raise ValueError("sum |amps_x| * freqs must be <= 0.5 * speed so that x' > 0")
 
