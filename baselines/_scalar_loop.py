@@ -50,7 +50,7 @@ def leader_period_scalar(
     fm0, fm1 = cfg.F_hat_max
     off0, off1 = (0.0, 0.0) if torque_offset is None else (float(x) for x in torque_offset)
     has_off = torque_offset is not None
-    pd = plant.d
+    pd = float(plant.d)
     P0, P1 = (float(x) for x in plant.inertia_diag)
     zdd0, zdd1 = float(slope[0]), float(slope[1])
     x, y, th, xv, v, w = (float(q) for q in robot)

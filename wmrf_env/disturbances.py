@@ -147,6 +147,41 @@ class SumDisturbance(Disturbance):
         return out
 
 
+@dataclass(frozen=True, eq=False)
+class ScaledDisturbance(Disturbance):
+    """``scale[..., None] * inner(t, vel)``: switch a batch of disturbances on (1) or off (0)."""
+
+    inner: Disturbance
+    scale: np.ndarray  # batch shape
+
+    @property
+    def velocity_dependent(self) -> bool:  # type: ignore[override]
+        return self.inner.velocity_dependent
+
+    def __call__(self, t, vel):
+        return self.inner(t, vel) * self.scale[..., None]
+
+
+def assign_rows(dst: Disturbance, src: Disturbance, idx) -> None:
+    """Copy batch rows ``src[:]`` into ``dst[idx]`` for same-structured sampled disturbances."""
+    if type(dst) is not type(src):
+        raise ValueError("assign_rows needs disturbances of the same structure")
+    if isinstance(dst, SumDisturbance):
+        if len(dst.terms) != len(src.terms):
+            raise ValueError("assign_rows needs disturbances of the same structure")
+        for a, b in zip(dst.terms, src.terms):
+            assign_rows(a, b, idx)
+        return
+    if isinstance(dst, ScaledDisturbance):
+        dst.scale[idx] = src.scale
+        assign_rows(dst.inner, src.inner, idx)
+        return
+    for f in fields(dst):
+        v = getattr(dst, f.name)
+        if isinstance(v, np.ndarray):
+            v[idx] = getattr(src, f.name)
+
+
 def split_disturbance(dist: Disturbance) -> tuple[Disturbance | None, Disturbance | None]:
     """``(time-only part, velocity-dependent part)``; either may be ``None``."""
     terms = dist.terms if isinstance(dist, SumDisturbance) else (dist,)
@@ -205,14 +240,19 @@ class DisturbanceRanges:
 
 
 def sample_disturbance(
-    rng: np.random.Generator, ranges: DisturbanceRanges, batch: int
+    rng: np.random.Generator, ranges: DisturbanceRanges, batch: int | tuple[int, ...]
 ) -> SumDisturbance:
-    """Draw ``batch`` independent disturbances; all randomness comes from ``rng``."""
-    check_int("batch", batch, 1)
-    u = lambda r, shape: rng.uniform(r[0], r[1], shape)
-    terms: list[Disturbance] = [ConstantDisturbance(u(ranges.constant, (batch, 2)))]
+    """Draw independent disturbances for a batch shape; all randomness comes from ``rng``.
+
+    ``batch`` is an int or a shape tuple such as ``(n_envs, n_robots)``.
+    """
+    shape = (batch,) if isinstance(batch, (int, np.integer)) else tuple(batch)
+    for i, b in enumerate(shape):
+        check_int(f"batch[{i}]", b, 1)
+    u = lambda r, s: rng.uniform(r[0], r[1], s)
+    terms: list[Disturbance] = [ConstantDisturbance(u(ranges.constant, shape + (2,)))]
     if ranges.n_sin > 0:
-        k = (batch, 2, ranges.n_sin)
+        k = shape + (2, ranges.n_sin)
         terms.append(
             SinusoidDisturbance(
                 u(ranges.sin_amp, k), u(ranges.sin_freq, k), rng.uniform(-np.pi, np.pi, k)
@@ -220,15 +260,15 @@ def sample_disturbance(
         )
     lo, hi = ranges.n_bumps
     if hi > 0:
-        k = (batch, 2, hi)
-        n = rng.integers(lo, hi + 1, (batch, 2, 1))
+        k = shape + (2, hi)
+        n = rng.integers(lo, hi + 1, shape + (2, 1))
         active = np.arange(hi) < n
         amp = u(ranges.bump_amp, k) * active
         terms.append(GaussianBumps(amp, u(ranges.bump_time, k), u(ranges.bump_width, k)))
     if ranges.coulomb != (0.0, 0.0) or ranges.viscous != (0.0, 0.0):
         terms.append(
             CoulombViscous(
-                u(ranges.coulomb, (batch, 2)), u(ranges.viscous, (batch, 2)), ranges.v_eps
+                u(ranges.coulomb, shape + (2,)), u(ranges.viscous, shape + (2,)), ranges.v_eps
             )
         )
     return SumDisturbance(tuple(terms))

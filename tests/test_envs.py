@@ -1,0 +1,382 @@
+"""Formation environments: official checkers, determinism, pickling, bad input, reference policy."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import api_test, parallel_api_test
+
+import wmrf_env  # noqa: F401  (registers the ids)
+from baselines.policy import ReferencePolicy, rollout
+from baselines.scenario import paper_scenario, simulate
+from wmrf_env import formation_v0
+from wmrf_env.config import FormationConfig, make_config
+from wmrf_env.envs import FormationEnv, FormationParallelEnv, LeaderTrackingEnv
+
+GYM_CASES = [
+    ("wmrf_env/LeaderTracking-v0", {}),
+    ("wmrf_env/LeaderTracking-v0", {"leader_action": "velocity", "inner_dt": 1e-2}),
+    ("wmrf_env/Formation-v0", {"inner_dt": 1e-2}),
+    (
+        "wmrf_env/Formation-v0",
+        {"leader_action": "torque", "follower_action": "torque", "follower_dynamics": "torque"},
+    ),
+]
+
+
+@pytest.mark.parametrize("env_id,kw", GYM_CASES)
+def test_gymnasium_check_env_without_warnings(env_id, kw):
+    env = gym.make(env_id, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+
+
+@pytest.mark.parametrize("env_id,kw", GYM_CASES)
+def test_sb3_check_env(env_id, kw):
+    sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = gym.make(env_id, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3.check_env(env.unwrapped, warn=True)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"inner_dt": 1e-2},
+        {"preset": "realistic", "inner_dt": 1e-2, "n_followers": 3, "formation": "wedge"},
+        {"leader_action": "torque", "follower_action": "torque", "follower_dynamics": "torque"},
+    ],
+)
+def test_pettingzoo_parallel_and_aec_api(kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parallel_api_test(formation_v0.parallel_env(**kw), num_cycles=150)
+        api_test(formation_v0.env(**kw), num_cycles=150)
+
+
+def test_time_limit_truncates_every_agent():
+    env = formation_v0.parallel_env(preset="paper", episode_seconds=1.0, inner_dt=1e-2)
+    env.reset(seed=0)
+    policy = ReferencePolicy(env.config)
+    steps = 0
+    while env.agents:
+        _, _, terms, truncs, _ = env.step(policy(env.full_state()))
+        steps += 1
+    assert steps == 10
+    assert all(truncs.values()) and not any(terms.values())
+
+
+def test_registered_time_limits_match_episode_length():
+    for env_id in ("wmrf_env/LeaderTracking-v0", "wmrf_env/Formation-v0"):
+        env = gym.make(env_id)
+        assert env.spec.max_episode_steps == env.unwrapped.config.max_steps
+
+
+def test_declared_spaces_match_returned_observations():
+    env = formation_v0.parallel_env(preset="realistic", inner_dt=1e-2, n_followers=3)
+    obs, infos = env.reset(seed=1)
+    for _ in range(20):
+        for a in env.agents:
+            sp = env.observation_space(a)
+            assert obs[a].shape == sp.shape and obs[a].dtype == sp.dtype
+            assert sp.contains(obs[a])
+        s = env.state()
+        assert s.shape == env.state_space.shape and s.dtype == np.float32
+        assert env.state_space.contains(s)
+        obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+    g = gym.make("wmrf_env/Formation-v0", n_followers=3, formation="column", inner_dt=1e-2)
+    o, _ = g.reset(seed=0)
+    assert o.shape == g.observation_space.shape == (48,)
+    assert g.observation_space.contains(o)
+
+
+def _rollout_arrays(env, seed, n_steps, action_seed):
+    rng = np.random.default_rng(action_seed)
+    obs, _ = env.reset(seed=seed)
+    out = [np.concatenate([obs[a] for a in env.possible_agents])]
+    for _ in range(n_steps):
+        if not env.agents:
+            obs, _ = env.reset()
+        acts = {a: rng.uniform(-0.3, 0.6, 2).astype(np.float32) for a in env.agents}
+        obs, rew, *_ = env.step(acts)
+        out.append(np.concatenate([obs[a] for a in env.possible_agents] + [env.state()]))
+    return out
+
+
+def test_multi_step_seeded_determinism_with_randomization():
+    kw = dict(preset="realistic", inner_dt=1e-2, trajectory="random_smooth", obs_noise=0.01)
+    a = _rollout_arrays(formation_v0.parallel_env(**kw), 7, 600, 0)
+    b = _rollout_arrays(formation_v0.parallel_env(**kw), 7, 600, 0)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert np.array_equal(x, y)
+    c = _rollout_arrays(formation_v0.parallel_env(**kw), 8, 50, 0)
+    assert not all(np.array_equal(x, y) for x, y in zip(a[:51], c))
+
+
+def test_reset_without_seed_continues_the_rng_stream():
+    env = formation_v0.parallel_env(preset="random")
+    o1, _ = env.reset(seed=3)
+    o2, _ = env.reset()
+    assert not np.array_equal(o1["leader_0"], o2["leader_0"])
+    env2 = formation_v0.parallel_env(preset="random")
+    env2.reset(seed=3)
+    o2b, _ = env2.reset()
+    assert np.array_equal(o2["leader_0"], o2b["leader_0"])
+
+
+@pytest.mark.parametrize("how", ["pickle", "deepcopy"])
+def test_pickle_and_deepcopy_mid_episode(how):
+    env = formation_v0.parallel_env(preset="realistic", inner_dt=1e-2)
+    env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        env.step({a: rng.uniform(-0.2, 0.5, 2) for a in env.agents})
+    twin = pickle.loads(pickle.dumps(env)) if how == "pickle" else copy.deepcopy(env)
+    for _ in range(100):
+        acts = {a: rng.uniform(-0.2, 0.5, 2) for a in env.agents}
+        o1, r1, t1, tr1, _ = env.step(acts)
+        o2, r2, t2, tr2, _ = twin.step(acts)
+        for a in o1:
+            assert np.array_equal(o1[a], o2[a])
+        assert r1 == r2 and t1 == t2 and tr1 == tr2
+        if not env.agents:
+            break
+
+
+def test_observations_do_not_share_memory_between_steps():
+    env = formation_v0.parallel_env(inner_dt=1e-2)
+    o1, _ = env.reset(seed=0)
+    o2, *_ = env.step({a: np.zeros(2) for a in env.agents})
+    assert not np.shares_memory(o1["leader_0"], o2["leader_0"])
+
+
+@pytest.mark.parametrize(
+    "bad,exc",
+    [
+        (np.zeros(3), "shape"),
+        (np.array([np.nan, 0.0]), "finite"),
+        (np.array([np.inf, 0.0]), "finite"),
+        (np.array(["a", "b"]), "dtype"),
+        (np.array([True, False]), "dtype"),
+    ],
+)
+def test_bad_actions_raise_clear_errors(bad, exc):
+    env = formation_v0.parallel_env(inner_dt=1e-2)
+    env.reset(seed=0)
+    acts = {a: np.zeros(2) for a in env.agents}
+    acts["follower_0"] = bad
+    before = env.full_state().copy()
+    with pytest.raises(ValueError, match=exc):
+        env.step(acts)
+    assert np.array_equal(env.full_state(), before)  # nothing happened
+
+
+def test_missing_or_unknown_agent_action_raises():
+    env = formation_v0.parallel_env(inner_dt=1e-2)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="missing"):
+        env.step({"leader_0": np.zeros(2)})
+    with pytest.raises(ValueError, match="unknown"):
+        env.step({**{a: np.zeros(2) for a in env.agents}, "intruder": np.zeros(2)})
+
+
+def test_out_of_range_actions_are_clipped_and_reported():
+    env = formation_v0.parallel_env(inner_dt=1e-2)
+    env.reset(seed=0)
+    acts = {a: np.zeros(2) for a in env.agents}
+    acts["leader_0"] = np.array([1e308, -5.0])
+    _, _, _, _, infos = env.step(acts)
+    assert infos["leader_0"]["action_clipped"] is True
+    assert infos["follower_0"]["action_clipped"] is False
+    np.testing.assert_allclose(infos["leader_0"]["command"], [4.0, -2.0])
+    assert np.all(np.isfinite(env.full_state()))
+
+
+def test_subnormal_actions_are_accepted():
+    env = formation_v0.parallel_env(inner_dt=1e-2)
+    env.reset(seed=0)
+    env.step({a: np.full(2, 5e-324) for a in env.agents})
+    assert np.all(np.isfinite(env.full_state()))
+
+
+def test_forced_divergence_terminates_with_reason_and_reset_is_valid():
+    env = LeaderTrackingEnv(initial="paper", disturbance="none")
+    env.reset(seed=0)
+    terminated, info, steps = False, {}, 0
+    while not terminated and steps < 4000:
+        obs, r, terminated, truncated, info = env.step(np.array([1.0, 1.0], np.float32))
+        steps += 1
+    assert terminated and info["termination_reason"] == "leader_diverged"
+    assert np.all(np.isfinite(obs))
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+
+
+def test_unknown_constructor_arguments_are_errors():
+    with pytest.raises(ValueError, match="bogus"):
+        formation_v0.parallel_env(bogus=1)
+    with pytest.raises(ValueError, match="bogus"):
+        gym.make("wmrf_env/Formation-v0", bogus=1)
+    with pytest.raises(ValueError, match="preset"):
+        formation_v0.parallel_env(preset="nope")
+
+
+@pytest.mark.parametrize(
+    "kw,field",
+    [
+        (dict(n_followers=-1), "n_followers"),
+        (dict(formation="star"), "formation"),
+        (dict(formation=((1.0, 0.0, 0.0),), n_followers=2), "formation"),
+        (dict(trajectory="spiral"), "trajectory"),
+        (dict(episode_seconds=0.0), "episode_seconds"),
+        (dict(T=-0.1), "T"),
+        (dict(leader_action="force"), "leader_action"),
+        (dict(follower_action="torque"), "follower_action"),
+        (dict(disturbed="all"), "disturbed"),
+        (dict(disturbance="wind"), "disturbance"),
+        (dict(inner_dt=0.03), "inner_dt"),
+        (dict(step_dt=0.03), "step_dt"),
+        (dict(v_range=(1.0, 0.0)), "v_range"),
+        (dict(u_max=(0.0, 1.0)), "u_max"),
+        (dict(param_randomization=1.5), "param_randomization"),
+        (dict(obs_noise=-1.0), "obs_noise"),
+        (dict(max_tracking_error=0.0), "max_tracking_error"),
+        (dict(rho_limits=(2.0, 1.0)), "rho_limits"),
+        (dict(initial="anywhere"), "initial"),
+        (dict(physics_substeps=0), "physics_substeps"),
+        (dict(reward_effort_weight=-1.0), "reward_effort_weight"),
+        (dict(lookahead=float("nan")), "lookahead"),
+        (dict(plant="robot"), "plant"),
+        (dict(kinematic_substeps=0), "kinematic_substeps"),
+        (dict(formation_spacing=0.0), "formation_spacing"),
+    ],
+)
+def test_invalid_configs_name_the_field(kw, field):
+    with pytest.raises(ValueError, match=field):
+        FormationConfig(**kw)
+
+
+def test_reference_policy_through_env_reproduces_core_paper_run_exactly():
+    env = formation_v0.parallel_env(preset="paper")
+    log = rollout(env, ReferencePolicy(env.config), seed=0)
+    res = simulate(paper_scenario(True))
+    assert log["termination_reason"] == ""
+    assert np.array_equal(log["leader"], res.leader)
+    assert np.array_equal(log["followers"][..., :3], res.followers)
+    assert np.array_equal(log["tracking_error"], res.leader_error[1:])
+
+
+def test_reference_policy_tracks_in_gym_envs():
+    env = gym.make("wmrf_env/LeaderTracking-v0", preset="paper")
+    policy = ReferencePolicy(env.unwrapped.config)
+    env.reset(seed=0)
+    errs = []
+    for _ in range(1500):
+        obs, r, term, trunc, info = env.step(policy.act_flat(env.unwrapped.full_state()))
+        errs.append(info["tracking_error"])
+        assert not term
+    errs = np.array(errs)
+    # torque mode: the ATSMC runs at the 10 ms env step; after 5 s the error stays small
+    assert np.abs(errs[500:, :2]).max() < 0.1
+    fenv = FormationEnv(preset="paper", inner_dt=1e-2)
+    p2 = ReferencePolicy(fenv.config)
+    fenv.reset(seed=0)
+    for _ in range(100):
+        _, _, term, _, info = fenv.step(p2.act_flat(fenv.full_state()))
+    assert np.abs(info["follower_0"]["formation_error"]).max() < 0.05
+
+
+def test_reference_policy_actions_are_within_the_action_space():
+    env = formation_v0.parallel_env(preset="random", inner_dt=1e-2)
+    env.reset(seed=2)
+    policy = ReferencePolicy(env.config)
+    for _ in range(50):
+        acts = policy(env.full_state())
+        for a, v in acts.items():
+            assert env.action_space(a).contains(v.astype(np.float32))
+        env.step(acts)
+
+
+def test_randomized_parameters_and_disturbances_within_declared_bounds():
+    cfg = make_config("realistic", inner_dt=1e-2)
+    env = FormationParallelEnv(cfg)
+    f = cfg.param_randomization
+    p = cfg.plant
+    r = cfg.disturbance_ranges
+    for seed in range(300):
+        env.reset(seed=seed)
+        eng = env.task.engine
+        for plant in (eng.leader_plant, eng.follower_plant):
+            m = plant.inertia_diag[..., 0]
+            assert np.all((m >= p.m * (1 - f)) & (m <= p.m * (1 + f)))
+            assert np.all((plant.d >= p.d * (1 - f)) & (plant.d <= p.d * (1 + f)))
+            assert np.all(plant.inertia_diag[..., 1] > 0)
+        const = eng.leader_dist.inner.terms[0].value
+        assert np.all((const >= r.constant[0]) & (const <= r.constant[1]))
+        bumps = eng.follower_dist.inner.terms[2]
+        assert np.all((bumps.amp >= 0) & (bumps.amp <= r.bump_amp[1]))
+
+
+def test_paper_preset_is_not_random():
+    env = formation_v0.parallel_env(preset="paper")
+    o1, _ = env.reset(seed=0)
+    o2, _ = env.reset(seed=123)
+    for a in o1:
+        assert np.array_equal(o1[a], o2[a])
+    np.testing.assert_allclose(env.full_state()[:3], [11.0, -1.0, np.pi / 7])
+
+
+def test_infos_carry_true_disturbance_and_inputs():
+    env = formation_v0.parallel_env(preset="paper", inner_dt=1e-3)
+    env.reset(seed=0)
+    policy = ReferencePolicy(env.config)
+    for _ in range(121):
+        _, _, _, _, infos = env.step(policy(env.full_state()))
+    li = infos["leader_0"]
+    # t = 12.1 s: step mean of eq. (33), channel 0 near the bump peak
+    t = np.arange(100) * 1e-3 + 12.0
+    expect = 0.2 + 0.2 * np.sin(2 * t) + 20 * np.exp(-((t - 12) ** 2) / 0.5)
+    np.testing.assert_allclose(li["disturbance"][0], expect.mean(), rtol=1e-12)
+    assert li["t"] == pytest.approx(12.1)
+    assert abs(li["applied_input"][0] - li["disturbance"][0]) < 5.0
+
+
+def test_render_rgb_array_draws_robots():
+    env = formation_v0.parallel_env(preset="paper", render_mode="rgb_array", inner_dt=1e-2)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step({a: np.zeros(2) for a in env.agents})
+    img = env.render()
+    assert img.shape == (400, 400, 3) and img.dtype == np.uint8
+    colors = {tuple(c) for c in img.reshape(-1, 3)}
+    assert (31, 119, 180) in colors  # leader
+    assert (255, 127, 14) in colors and (44, 160, 44) in colors  # followers
+    assert (170, 170, 170) in colors  # reference path
+    g = gym.make("wmrf_env/LeaderTracking-v0", render_mode="rgb_array")
+    g.reset(seed=0)
+    assert g.render().shape == (400, 400, 3)
+
+
+def test_render_human_with_matplotlib_backend(monkeypatch):
+    mpl = pytest.importorskip("matplotlib")
+    mpl.use("Agg")
+    env = formation_v0.parallel_env(render_mode="human", inner_dt=1e-2)
+    env.reset(seed=0)
+    env.step({a: np.zeros(2) for a in env.agents})
+    assert env._renderer.window is not None
+    env.close()
+    assert env._renderer.window is None
+
+
+def test_render_mode_validated():
+    with pytest.raises(ValueError, match="render_mode"):
+        formation_v0.parallel_env(render_mode="ascii")

@@ -1,0 +1,251 @@
+"""Configuration of the formation environments (frozen, validated at construction)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from baselines.atsmc import ATSMCConfig
+from wmrf_env._validation import (
+    check_finite,
+    check_int,
+    check_nonnegative,
+    check_positive,
+    check_range,
+    from_mapping,
+)
+from wmrf_env.disturbances import DisturbanceRanges
+from wmrf_env.params import RobotParams
+from wmrf_env.trajectories import Circle, FigureEight, Line, RandomSmooth, Trajectory
+
+PAPER_FORMATION = ((1.0, np.pi / 2, 0.0), (1.0, -np.pi / 2, 0.0))
+PAPER_INITIAL = ((3.0, 7 * np.pi / 12, np.pi / 10), (3.0, -7 * np.pi / 12, -np.pi / 10))
+FORMATIONS = ("paper", "line", "wedge", "column")
+ACTION_MODES = ("velocity", "torque")
+DYNAMICS = ("kinematic", "torque")
+DISTURBANCES = ("random", "paper", "none")
+INITIAL = ("paper", "random")
+TRAJECTORIES = ("circle", "figure_eight", "line", "random_smooth")
+
+
+def formation_slots(kind, n: int, spacing: float = 1.0) -> np.ndarray:
+    """Desired ``[rho, psi, beta]`` per follower for a named formation or a custom list.
+
+    * ``paper``: the paper's slots (1 m to the left, 1 m to the right), alternating for n > 2
+      at growing distance.
+    * ``line``: abreast of the leader, alternating left/right, ``spacing`` apart.
+    * ``wedge``: a V behind the leader at +/-135 degrees.
+    * ``column``: one behind another.
+    """
+    if not isinstance(kind, str):
+        arr = np.asarray(kind, dtype=float)
+        if arr.shape != (n, 3) or not np.all(np.isfinite(arr)):
+            raise ValueError(
+                f"formation must be one of {FORMATIONS} or a finite ({n}, 3) list of "
+                f"[rho, psi, beta], got shape {arr.shape}"
+            )
+        if np.any(arr[:, 0] <= 0):
+            raise ValueError(f"formation rho must be > 0, got {arr[:, 0].tolist()}")
+        return arr
+    if kind not in FORMATIONS:
+        raise ValueError(f"formation must be one of {FORMATIONS} or a list, got {kind!r}")
+    k = np.arange(n)
+    side = np.where(k % 2 == 0, 1.0, -1.0)
+    rank = 1.0 + k // 2
+    if kind in ("paper", "line"):
+        return np.stack([spacing * rank, side * np.pi / 2, np.zeros(n)], -1)
+    if kind == "wedge":
+        return np.stack([spacing * rank * np.sqrt(2.0), side * 3 * np.pi / 4, np.zeros(n)], -1)
+    return np.stack([spacing * (k + 1.0), np.full(n, np.pi), np.zeros(n)], -1)
+
+
+def make_trajectory(spec, rng: np.random.Generator | None = None) -> Trajectory:
+    if isinstance(spec, Trajectory):
+        return spec
+    if spec == "circle":
+        return Circle()
+    if spec == "figure_eight":
+        return FigureEight(cx=10.0, cy=0.0, a=10.0, b=10.0, rate=0.15)
+    if spec == "line":
+        return Line(x0=10.0, y0=0.0, heading=0.0, speed=2.0)
+    if spec == "random_smooth":
+        if rng is None:
+            raise ValueError("trajectory 'random_smooth' needs a Generator")
+        return dataclasses.replace(RandomSmooth.from_rng(rng), x0=10.0)
+    raise ValueError(f"trajectory must be one of {TRAJECTORIES} or a Trajectory, got {spec!r}")
+
+
+@dataclass(frozen=True)
+class FormationConfig:
+    """Everything that defines a formation environment.
+
+    Units: metres, seconds, radians, newtons. See the env docstrings for the meaning of each
+    field in the observation/action/reward contract.
+    """
+
+    n_followers: int = 2
+    formation: Any = "paper"  # name in FORMATIONS or an (n, 3) list of [rho, psi, beta]
+    formation_spacing: float = 1.0  # m, for named formations
+    trajectory: Any = "circle"  # name in TRAJECTORIES or a Trajectory instance
+    episode_seconds: float = 40.0  # s
+    T: float = 0.1  # s, control period of the reference MPC (and of velocity-mode steps)
+    step_dt: float | None = None  # s, env step; None: T, or 0.01 if any robot acts in torque
+    leader_action: str = "velocity"  # "velocity" ([v, w] tracked by the ATSMC) or "torque"
+    follower_action: str = "velocity"
+    follower_dynamics: str = "kinematic"  # "kinematic" (paper) or "torque"
+    inner_dt: float = 1e-3  # s, inner velocity loop (ATSMC) of torque-level robots
+    physics_substeps: int = 1  # RK4 substeps per torque-mode step
+    kinematic_substeps: int = 10  # RK4 substeps per step of kinematic followers
+    velocity_loop: ATSMCConfig = field(default_factory=ATSMCConfig)  # dt is set from inner_dt
+    # Action ranges. Symmetric with power-of-two half-widths, so that scaling a physical
+    # command to [-1, 1] and back is exact in floating point (the reference policy through
+    # the env then reproduces the core's closed loop bit for bit).
+    v_range: tuple[float, float] = (-4.0, 4.0)  # m/s, velocity action range
+    w_range: tuple[float, float] = (-2.0, 2.0)  # rad/s
+    u_max: tuple[float, float] = (64.0, 64.0)  # N, torque action range +/-u_max
+    disturbance: str = "random"  # "random", "paper" (eq. 33, leader), "none"
+    disturbance_ranges: DisturbanceRanges = field(default_factory=DisturbanceRanges)
+    disturbed: str = "leader"  # "leader", "all" or "followers" (torque-level robots only)
+    param_randomization: float = 0.0  # +/- fraction on m, J and d of each plant
+    initial: str = "paper"  # "paper" or "random" initial offsets
+    initial_noise: float = 0.5  # m / rad scale of "random" initial offsets
+    obs_noise: float = 0.0  # std of Gaussian noise on observations (their units)
+    max_tracking_error: float = 5.0  # m, leader terminates beyond this
+    rho_limits: tuple[float, float] = (0.05, 10.0)  # m, a follower outside terminates
+    reward_theta_weight: float = 0.1
+    reward_effort_weight: float = 0.01
+    plant: RobotParams = field(default_factory=RobotParams)
+    lookahead: float = 1.0  # s, reference preview in the leader's observation
+
+    def __post_init__(self) -> None:
+        check_int("n_followers", self.n_followers, 0, 64)
+        formation_slots(self.formation, self.n_followers, self.formation_spacing)
+        check_positive("formation_spacing", self.formation_spacing)
+        if not isinstance(self.trajectory, (str, Trajectory)) or (
+            isinstance(self.trajectory, str) and self.trajectory not in TRAJECTORIES
+        ):
+            raise ValueError(
+                f"trajectory must be one of {TRAJECTORIES} or a Trajectory, got {self.trajectory!r}"
+            )
+        check_positive("episode_seconds", self.episode_seconds)
+        check_positive("T", self.T)
+        for name, allowed in (
+            ("leader_action", ACTION_MODES),
+            ("follower_action", ACTION_MODES),
+            ("follower_dynamics", DYNAMICS),
+            ("disturbance", DISTURBANCES),
+            ("initial", INITIAL),
+            ("disturbed", ("leader", "all", "followers")),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.follower_action == "torque" and self.follower_dynamics != "torque":
+            raise ValueError(
+                "follower_action='torque' needs follower_dynamics='torque', "
+                f"got follower_dynamics={self.follower_dynamics!r}"
+            )
+        if self.disturbed in ("all", "followers") and self.follower_dynamics == "kinematic":
+            if self.n_followers > 0:
+                raise ValueError(
+                    f"disturbed={self.disturbed!r} needs follower_dynamics='torque' "
+                    "(kinematic followers have no force input)"
+                )
+        check_positive("inner_dt", self.inner_dt)
+        check_int("physics_substeps", self.physics_substeps, 1, 1000)
+        check_int("kinematic_substeps", self.kinematic_substeps, 1, 1000)
+        sd = self.resolved_step_dt
+        check_positive("step_dt", sd)
+        n = sd / self.inner_dt
+        if self.leader_action == "velocity" or (
+            self.follower_action == "velocity" and self.follower_dynamics == "torque"
+        ):
+            if abs(n - round(n)) > 1e-9 or round(n) < 1:
+                raise ValueError(
+                    f"inner_dt must divide step_dt={sd!r} into an integer count, "
+                    f"got inner_dt={self.inner_dt!r}"
+                )
+        m = self.T / sd
+        if abs(m - round(m)) > 1e-9 or round(m) < 1:
+            raise ValueError(f"step_dt must divide T={self.T!r}, got step_dt={sd!r}")
+        for name in ("v_range", "w_range"):
+            lo, hi = (float(x) for x in getattr(self, name))
+            check_finite(f"{name}[0]", lo)
+            check_range(f"{name}[1]", hi, lo, 1e6, lo_open=True)
+            object.__setattr__(self, name, (lo, hi))
+        um = tuple(float(x) for x in self.u_max)
+        if len(um) != 2 or not all(np.isfinite(um)) or min(um) <= 0:
+            raise ValueError(f"u_max must be two finite values > 0, got {self.u_max!r}")
+        object.__setattr__(self, "u_max", um)
+        check_range("param_randomization", self.param_randomization, 0.0, 0.9)
+        check_nonnegative("initial_noise", self.initial_noise)
+        check_nonnegative("obs_noise", self.obs_noise)
+        check_positive("max_tracking_error", self.max_tracking_error)
+        lo, hi = (float(x) for x in self.rho_limits)
+        check_nonnegative("rho_limits[0]", lo)
+        check_range("rho_limits[1]", hi, lo, 1e6, lo_open=True)
+        check_nonnegative("reward_theta_weight", self.reward_theta_weight)
+        check_nonnegative("reward_effort_weight", self.reward_effort_weight)
+        check_nonnegative("lookahead", self.lookahead)
+        if not isinstance(self.plant, RobotParams):
+            raise ValueError(f"plant must be a RobotParams, got {type(self.plant).__name__}")
+        if not isinstance(self.disturbance_ranges, DisturbanceRanges):
+            raise ValueError("disturbance_ranges must be a DisturbanceRanges")
+        if not isinstance(self.velocity_loop, ATSMCConfig):
+            raise ValueError("velocity_loop must be an ATSMCConfig")
+
+    @property
+    def resolved_step_dt(self) -> float:
+        if self.step_dt is not None:
+            return float(self.step_dt)
+        torque = self.leader_action == "torque" or (
+            self.n_followers > 0 and self.follower_action == "torque"
+        )
+        return 0.01 if torque else self.T
+
+    @property
+    def max_steps(self) -> int:
+        return int(round(self.episode_seconds / self.resolved_step_dt))
+
+    @property
+    def slots(self) -> np.ndarray:
+        return formation_slots(self.formation, self.n_followers, self.formation_spacing)
+
+    @property
+    def loop_config(self) -> ATSMCConfig:
+        return dataclasses.replace(self.velocity_loop, dt=self.inner_dt)
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> FormationConfig:
+        """Build from keyword arguments; unknown names are an error (naming them)."""
+        return from_mapping(cls, kwargs, where="formation env")
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # Section 4 of the paper, non-random: eq. (33) on the leader, paper initial state.
+    "paper": dict(disturbance="paper", initial="paper", param_randomization=0.0),
+    # The default product: randomized friction bumps on the leader each episode.
+    "random": dict(disturbance="random", initial="random"),
+    # Harder: all robots torque-level and disturbed, +/-30% parameter mismatch.
+    "realistic": dict(
+        disturbance="random",
+        initial="random",
+        follower_dynamics="torque",
+        disturbed="all",
+        param_randomization=0.3,
+        disturbance_ranges=DisturbanceRanges(coulomb=(0.0, 3.0), viscous=(0.0, 2.0)),
+    ),
+}
+
+
+def make_config(preset: str | None = None, **kwargs: Any) -> FormationConfig:
+    """A preset's settings overridden by ``kwargs``; unknown keys raise ``ValueError``."""
+    base: dict[str, Any] = {}
+    if preset is not None:
+        if preset not in PRESETS:
+            raise ValueError(f"preset must be one of {tuple(PRESETS)} or None, got {preset!r}")
+        base = dict(PRESETS[preset])
+    base.update(kwargs)
+    return FormationConfig.from_kwargs(**base)

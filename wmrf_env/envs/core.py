@@ -1,0 +1,252 @@
+"""Shared, batched action/observation/reward logic of the formation environments.
+
+The API classes (PettingZoo ``ParallelEnv``, Gymnasium ``Env``) hold a :class:`FormationTask`
+with B = 1; the batched vector env uses the same class with B > 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wmrf_env.config import FormationConfig
+from wmrf_env.engine import FormationEngine
+from wmrf_env.formation import formation_to_pose
+
+LEADER_OBS = (
+    "e_x body (m)",
+    "e_y body (m)",
+    "e_theta (rad)",
+    "v (m/s)",
+    "w (rad/s)",
+    "v_r (m/s)",
+    "w_r (rad/s)",
+    "v_r ahead (m/s)",
+    "w_r ahead (rad/s)",
+    "previous action 0",
+    "previous action 1",
+    "episode time fraction t / episode_seconds",
+)
+FOLLOWER_OBS = (
+    "e_rho (m)",
+    "e_psi (rad)",
+    "e_beta (rad)",
+    "v_f (m/s)",
+    "w_f (rad/s)",
+    "v_l (m/s)",
+    "w_l (rad/s)",
+    "rho_d (m)",
+    "psi_d (rad)",
+    "beta_d (rad)",
+    "previous action 0",
+    "previous action 1",
+)
+
+
+#: Observations and the state are clipped to +/-OBS_LIMIT (documented; only a diverging
+#: episode, which terminates, gets near it).
+OBS_LIMIT = 1e4
+
+
+def agent_names(n_followers: int) -> list[str]:
+    return ["leader_0"] + [f"follower_{i}" for i in range(n_followers)]
+
+
+class ActionScale:
+    """Affine map between normalised actions in [-1, 1] and physical commands."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        self.lo = np.asarray(lo, dtype=float)
+        self.hi = np.asarray(hi, dtype=float)
+        self.center = 0.5 * (self.lo + self.hi)
+        self.half = 0.5 * (self.hi - self.lo)
+
+    def to_physical(self, a: np.ndarray) -> np.ndarray:
+        return self.center + self.half * a
+
+    def to_normalized(self, cmd: np.ndarray) -> np.ndarray:
+        return (np.asarray(cmd, dtype=float) - self.center) / self.half
+
+
+def action_scale(cfg: FormationConfig, mode: str) -> ActionScale:
+    if mode == "velocity":
+        return ActionScale([cfg.v_range[0], cfg.w_range[0]], [cfg.v_range[1], cfg.w_range[1]])
+    um = np.asarray(cfg.u_max)
+    return ActionScale(-um, um)
+
+
+def check_action(name: str, a, shape: tuple[int, ...]) -> np.ndarray:
+    """Validate one action: shape, real dtype, finite; values outside [-1, 1] are clipped."""
+    arr = np.asarray(a)
+    if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
+        raise ValueError(f"action for {name} must be a real array, got dtype {arr.dtype}")
+    if arr.shape != shape:
+        raise ValueError(f"action for {name} must have shape {shape}, got {arr.shape}")
+    arr = arr.astype(np.float64, copy=False) if arr.dtype != np.float64 else arr
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"action for {name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+class FormationTask:
+    """Engine + action scaling + observations + rewards + termination, batched over B envs."""
+
+    def __init__(self, config: FormationConfig, batch: int = 1) -> None:
+        self.cfg = cfg = config
+        self.engine = FormationEngine(cfg, batch)
+        self.B, self.n = batch, cfg.n_followers
+        self.agents = agent_names(self.n)
+        self.lscale = action_scale(cfg, cfg.leader_action)
+        self.fscale = action_scale(cfg, cfg.follower_action)
+        self.prev_action = np.zeros((batch, 1 + self.n, 2))
+        self.steps = np.zeros(batch, dtype=np.int64)
+        self.clipped = np.zeros((batch, 1 + self.n), dtype=bool)
+        self.obs_dims = (len(LEADER_OBS), len(FOLLOWER_OBS))
+        self.state_dim = 6 + 6 * self.n + 5 + 1
+
+    # -- reset / step ----------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator, idx=None) -> None:
+        self.engine.reset(rng, idx)
+        sel = slice(None) if idx is None else idx
+        self.prev_action[sel] = 0.0
+        self.steps[sel] = 0
+        self.clipped[sel] = False
+
+    def step(self, actions: np.ndarray, leader_torque_offset=None):
+        """``actions`` (B, 1+n, 2) normalised; returns ``(rewards (B, 1+n), terminated (B,),
+        truncated (B,), reasons list[str])``."""
+        a = np.clip(actions, -1.0, 1.0)
+        self.clipped = np.any(a != actions, axis=-1)
+        lcmd = self.lscale.to_physical(a[:, 0])
+        fcmd = self.fscale.to_physical(a[:, 1:])
+        snap = self.engine.snapshot()
+        self.engine.step(lcmd, fcmd, leader_torque_offset)
+        self.prev_action = a
+        self.steps += 1
+        finite = self.engine.finite_rows()
+        reasons = ["" for _ in range(self.B)]
+        if not finite.all():
+            bad = np.nonzero(~finite)[0]
+            self.engine.restore_rows(snap, bad)
+            for i in bad:
+                reasons[i] = "non_finite_state"
+        e = self.engine.leader_error()
+        fe = self.engine.formation_error()
+        rho = self.engine.formation()[..., 0]
+        lo, hi = self.cfg.rho_limits
+        diverged = np.hypot(e[:, 0], e[:, 1]) > self.cfg.max_tracking_error
+        lost = np.any((rho < lo) | (rho > hi), axis=-1) if self.n else np.zeros(self.B, bool)
+        for i in range(self.B):
+            if not reasons[i]:
+                if diverged[i]:
+                    reasons[i] = "leader_diverged"
+                elif lost[i]:
+                    reasons[i] = "formation_lost"
+        terminated = np.array([bool(r) for r in reasons])
+        truncated = (self.steps >= self.cfg.max_steps) & ~terminated
+        rewards = self.rewards(e, fe, a)
+        return rewards, terminated, truncated, reasons
+
+    # -- observations, state, rewards ------------------------------------------------------
+    def rewards(self, e: np.ndarray, fe: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """``r_leader = -dt (e_x^2 + e_y^2 + w_th e_th^2 + w_u |a|^2)``;
+        ``r_follower = -dt (e_rho^2 + w_th (e_psi^2 + e_beta^2) + w_u |a|^2)``."""
+        cfg, dt = self.cfg, self.engine.dt
+        wt, wu = cfg.reward_theta_weight, cfg.reward_effort_weight
+        effort = np.sum(a**2, axis=-1)
+        r = np.empty((self.B, 1 + self.n))
+        r[:, 0] = -dt * (e[:, 0] ** 2 + e[:, 1] ** 2 + wt * e[:, 2] ** 2 + wu * effort[:, 0])
+        if self.n:
+            r[:, 1:] = -dt * (
+                fe[..., 0] ** 2 + wt * (fe[..., 1] ** 2 + fe[..., 2] ** 2) + wu * effort[:, 1:]
+            )
+        return r
+
+    def observations(self, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+        """``(leader (B, 12), followers (B, n, 12))`` float32; see LEADER_OBS, FOLLOWER_OBS."""
+        eng, cfg = self.engine, self.cfg
+        ref = eng.reference()
+        ahead = eng.reference(cfg.lookahead)
+        e = eng.leader_error(ref)
+        th = eng.leader[:, 2]
+        c, s = np.cos(th), np.sin(th)
+        lo = np.empty((self.B, len(LEADER_OBS)))
+        lo[:, 0] = c * e[:, 0] + s * e[:, 1]
+        lo[:, 1] = -s * e[:, 0] + c * e[:, 1]
+        lo[:, 2] = e[:, 2]
+        lo[:, 3:5] = eng.leader[:, 4:6]
+        lo[:, 5:7] = ref.vel
+        lo[:, 7:9] = ahead.vel
+        lo[:, 9:11] = self.prev_action[:, 0]
+        lo[:, 11] = eng.t / cfg.episode_seconds
+        fo = np.empty((self.B, self.n, len(FOLLOWER_OBS)))
+        if self.n:
+            fo[..., 0:3] = eng.formation_error()
+            fo[..., 3:5] = eng.followers[..., 4:6]
+            fo[..., 5:7] = eng.leader[:, None, 4:6]
+            fo[..., 7:10] = eng.slots[None]
+            fo[..., 10:12] = self.prev_action[:, 1:]
+        if cfg.obs_noise > 0.0 and rng is not None:
+            lo = lo + rng.normal(0.0, cfg.obs_noise, lo.shape)
+            fo = fo + rng.normal(0.0, cfg.obs_noise, fo.shape)
+        lo = np.clip(lo, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
+        fo = np.clip(fo, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
+        return lo, fo
+
+    def state(self) -> np.ndarray:
+        """Global state (B, 6 + 6n + 6) float32: leader state, follower states, reference pose
+        and velocity at t, and t."""
+        eng = self.engine
+        ref = eng.reference()
+        parts = [eng.leader, eng.followers.reshape(self.B, -1), ref.pose, ref.vel, eng.t[:, None]]
+        return np.clip(np.concatenate(parts, axis=-1), -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
+
+    def state64(self) -> np.ndarray:
+        """The global state in float64 (what the reference policy reads)."""
+        eng = self.engine
+        ref = eng.reference()
+        parts = [eng.leader, eng.followers.reshape(self.B, -1), ref.pose, ref.vel, eng.t[:, None]]
+        return np.concatenate(parts, axis=-1)
+
+    def infos(self, reasons: list[str] | None = None) -> list[dict[str, dict]]:
+        """Per env: agent -> info dict (true disturbance, errors, applied inputs)."""
+        eng = self.engine
+        e = eng.leader_error()
+        X = eng.formation()
+        fe = eng.formation_error()
+        st = eng.stats
+        out = []
+        for b in range(self.B):
+            d = {
+                "leader_0": {
+                    "t": float(eng.t[b]),
+                    "tracking_error": e[b].copy(),
+                    "disturbance": st.leader_F[b].copy(),
+                    "applied_input": st.leader_u[b].copy(),
+                    "command": self.lscale.to_physical(self.prev_action[b, 0]),
+                    "F_hat": eng.l_ctrl.F_hat[b].copy(),
+                    "action_clipped": bool(self.clipped[b, 0]),
+                }
+            }
+            for i in range(self.n):
+                d[f"follower_{i}"] = {
+                    "t": float(eng.t[b]),
+                    "formation": X[b, i].copy(),
+                    "formation_error": fe[b, i].copy(),
+                    "disturbance": st.follower_F[b, i].copy(),
+                    "applied_input": st.follower_u[b, i].copy(),
+                    "command": self.fscale.to_physical(self.prev_action[b, 1 + i]),
+                    "action_clipped": bool(self.clipped[b, 1 + i]),
+                }
+            if reasons is not None and reasons[b]:
+                for v in d.values():
+                    v["termination_reason"] = reasons[b]
+            out.append(d)
+        return out
+
+    # -- rendering helpers -----------------------------------------------------------------
+    def slots_world(self, b: int = 0) -> np.ndarray:
+        eng = self.engine
+        if not self.n:
+            return np.zeros((0, 2))
+        d = eng.model.d
+        return formation_to_pose(eng.leader[b, None, :3], eng.slots, d)[:, :2]
