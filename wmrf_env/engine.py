@@ -48,6 +48,16 @@ def _rows(x: PlantArrays | RobotParams, i):
     return PlantArrays(x.inertia_diag[i], x.d[i])
 
 
+class Derived(NamedTuple):
+    """Quantities derived from the state at the current time (cached until the next step)."""
+
+    ref: ReferenceSample  # reference at t
+    ahead: ReferenceSample  # reference at t + lookahead
+    leader_error: np.ndarray  # (B, 3)
+    formation: np.ndarray  # (B, n, 3)
+    formation_error: np.ndarray  # (B, n, 3)
+
+
 class StepStats(NamedTuple):
     """Means over the env step of quantities that vary inside it (for ``infos``)."""
 
@@ -86,6 +96,7 @@ class FormationEngine:
         self.stats = StepStats(
             np.zeros((B, 2)), np.zeros((B, 2)), np.zeros((B, n, 2)), np.zeros((B, n, 2))
         )
+        self._derived: Derived | None = None
 
     # -- episode draws ---------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, idx: np.ndarray | None = None) -> None:
@@ -127,6 +138,7 @@ class FormationEngine:
         self.l_zd[idx] = self.leader[idx][:, [3, 2]]
         self.f_zd[idx] = self.followers[idx][..., [3, 2]]
         self._draw_disturbances(rng, idx)
+        self._derived = None
 
     def _draw_plants(self, rng: np.random.Generator, idx) -> None:
         f = self.cfg.param_randomization
@@ -187,27 +199,46 @@ class FormationEngine:
 
     def reference(self, dt_ahead: float = 0.0) -> ReferenceSample:
         """The reference of every env at ``t + dt_ahead``: arrays (B, 3), (B, 2), (B, 2)."""
+        if dt_ahead == 0.0:
+            return self.derived().ref
         return self._reference_rows(self.t + dt_ahead, np.arange(self.B))
 
+    def _leader_d(self):
+        if isinstance(self.leader_plant, RobotParams):
+            return self.leader_plant.d
+        return self.leader_plant.d[:, None]
+
     # -- derived quantities ----------------------------------------------------------------
-    def leader_error(self, ref: ReferenceSample | None = None) -> np.ndarray:
+    def derived(self) -> Derived:
+        """References, errors and formation states at the current time (computed once)."""
+        if self._derived is None:
+            rows = np.arange(self.B)
+            if all(tr is self.trajectories[0] for tr in self.trajectories):
+                both = self.trajectories[0](np.stack([self.t, self.t + self.cfg.lookahead]))
+                ref = ReferenceSample(*(x[0] for x in both))
+                ahead = ReferenceSample(*(x[1] for x in both))
+            else:
+                ref = self._reference_rows(self.t, rows)
+                ahead = self._reference_rows(self.t + self.cfg.lookahead, rows)
+            e = self.leader[:, :3] - ref.pose
+            e[:, 2] = wrap_angle(e[:, 2])
+            X = poses_to_formation(
+                self.leader[:, None, :3], self.followers[..., :3], self._leader_d()
+            )
+            fe = formation_error(X, self.slots[None])
+            self._derived = Derived(ref, ahead, e, X, fe)
+        return self._derived
+
+    def leader_error(self) -> np.ndarray:
         """``q_l - q_r`` in the world frame, theta wrapped: (B, 3)."""
-        ref = self.reference() if ref is None else ref
-        e = self.leader[:, :3] - ref.pose
-        e[:, 2] = wrap_angle(e[:, 2])
-        return e
+        return self.derived().leader_error
 
     def formation(self) -> np.ndarray:
         """``[rho, psi, beta]`` of every follower, eqs. (6)-(10): (B, n, 3)."""
-        d = (
-            self.leader_plant.d
-            if isinstance(self.leader_plant, RobotParams)
-            else (self.leader_plant.d[:, None])
-        )
-        return poses_to_formation(self.leader[:, None, :3], self.followers[..., :3], d)
+        return self.derived().formation
 
     def formation_error(self) -> np.ndarray:
-        return formation_error(self.formation(), self.slots[None])
+        return self.derived().formation_error
 
     # -- one env step ----------------------------------------------------------------------
     def step(
@@ -230,6 +261,7 @@ class FormationEngine:
             fu = fF = np.zeros((self.B, 0, 2))
         self.k = self.k + 1
         self.t = self.k * dt
+        self._derived = None
         self.stats = StepStats(lu, lF, fu, fF)
         return self.stats
 
@@ -341,6 +373,7 @@ class FormationEngine:
         for k in ("l_ctrl", "f_ctrl"):
             for cur, old in zip(getattr(self, k), snap[k]):
                 cur[rows] = old[rows]
+        self._derived = None
 
     def finite_rows(self) -> np.ndarray:
         ok = np.isfinite(self.leader).all(-1) & np.isfinite(self.followers).all((-1, -2))

@@ -14,8 +14,7 @@ import numpy as np
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Wrap angles to (-pi, pi] (PAPER_NOTES item 4)."""
     a = np.asarray(a, dtype=float)
-    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi  # [-pi, pi)
-    return np.where(w == -np.pi, np.pi, w)
+    return np.pi - np.remainder(np.pi - a, 2.0 * np.pi)  # remainder in [0, 2 pi)
 
 
 def poses_to_formation(leader_pose: np.ndarray, follower_pose: np.ndarray, d: float) -> np.ndarray:

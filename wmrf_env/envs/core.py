@@ -164,9 +164,8 @@ class FormationTask:
     def observations(self, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
         """``(leader (B, 12), followers (B, n, 12))`` float32; see LEADER_OBS, FOLLOWER_OBS."""
         eng, cfg = self.engine, self.cfg
-        ref = eng.reference()
-        ahead = eng.reference(cfg.lookahead)
-        e = eng.leader_error(ref)
+        der = eng.derived()
+        ref, ahead, e = der.ref, der.ahead, der.leader_error
         th = eng.leader[:, 2]
         c, s = np.cos(th), np.sin(th)
         lo = np.empty((self.B, len(LEADER_OBS)))

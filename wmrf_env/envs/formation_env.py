@@ -64,6 +64,8 @@ class _Renderer:
         return np.concatenate([eng.leader[0:1, :3], eng.followers[0, :, :3]])
 
     def record(self) -> None:
+        if self.mode is None:
+            return
         for tr, p in zip(self.trails, self._poses()[:, :2]):
             tr.append(p.copy())
             if len(tr) > TRAIL:
