@@ -1,6 +1,11 @@
 """Linear MPC of the paper: leader motion MPC (13)/(17) and follower formation MPC (14)/(19).
 
-Both are condensed QPs over input increments, built once in OSQP and updated every period.
+Both are condensed QPs over input increments, built once and updated every period. One
+implementation serves a single robot (``LeaderMPC``, ``FollowerMPC``) and a batch of Q QPs
+(``BatchedLeaderMPC``, ``BatchedFollowerMPC``): condensing, cost and bounds are computed for
+all QPs in one set of numpy arrays; the QPs are then solved by a backend, ``solver="osqp"``
+(one OSQP instance per QP, warm-started; the paper's choice and the default of the paper
+scenario) or ``solver="daqp"`` (dense dual active set, exact).
 
 Prediction model (PAPER_NOTES items 1-3). The error dynamics are linearised and discretised
 (forward Euler by default: ``A_T = I + T A``, ``B_T = T B``, ``w_T = T f0``)::
@@ -80,6 +85,9 @@ ACCEPTED_STATUSES = frozenset({1, 2})
 #: Status recorded when OSQP raised during update/solve (e.g. invalid bounds).
 STATUS_EXCEPTION = -1
 STATUS_NAMES[STATUS_EXCEPTION] = "solver_exception"
+SOLVERS = ("osqp", "daqp")
+# DAQP exit flags -> the status codes above.
+DAQP_STATUS = {1: 1, 2: 2, -1: 3, -2: 11, -3: 5, -4: 7, -5: 9, -6: 11}
 
 
 @dataclass(frozen=True)
@@ -107,6 +115,7 @@ class MPCConfig:
     time_limit: float = 0.0  # s, 0 = none
     polish: bool = False
     scaling: int = 10  # OSQP's Ruiz scaling iterations (0 = off: ~40% faster here, see docs)
+    solver: str = "osqp"  # QP backend: "osqp" (the paper's, sparse ADMM) or "daqp" (dense, exact)
 
     def __post_init__(self) -> None:
         check_positive("T", self.T)
@@ -132,6 +141,8 @@ class MPCConfig:
         check_int("max_iter", self.max_iter, 1)
         check_nonnegative("time_limit", self.time_limit)
         check_int("scaling", self.scaling, 0, 100)
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
 
     @property
     def u_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -159,39 +170,47 @@ def discretise(A: np.ndarray, B: np.ndarray, w: np.ndarray, T: float, method: st
 
 
 class Condenser:
-    """Builds ``Lam``, ``Psi``, ``Gam`` of the condensed prediction for fixed ``Np``, ``Nc``."""
+    """Builds ``Lam``, ``Psi``, ``Gam`` of the condensed prediction for fixed ``Np``, ``Nc``.
+
+    Batched: ``A_T`` (Q, 3, 3), ``B_T`` (Q, 3, 2), ``w_T`` (Q, 3) give ``Lam`` (Q, 3Np, 5),
+    ``Psi`` (Q, 3Np, 2Nc), ``Gam`` (Q, 3Np); unbatched inputs give unbatched outputs.
+    """
 
     def __init__(self, Np: int, Nc: int, nx: int = 3, nu: int = 2) -> None:
         self.Np, self.Nc, self.nx, self.nu = Np, Nc, nx, nu
         j = np.arange(1, Np + 1)[:, None]
         i = np.arange(Nc)[None, :]
         k = j - 1 - i
-        self._mask = (k >= 0).astype(float)[:, :, None, None]
+        self._mask = (k >= 0).astype(float)[:, :, None, None, None]
         self._k = np.clip(k, 0, None)
         # Ibar: block lower-triangular ones, 2Nc x 2Nc.
         self.Ibar = np.kron(np.tril(np.ones((Nc, Nc))), np.eye(nu))
 
     def __call__(self, A_T: np.ndarray, B_T: np.ndarray, w_T: np.ndarray):
+        if A_T.ndim == 2:
+            Lam, Psi, Gam = self(A_T[None], B_T[None], w_T[None])
+            return Lam[0], Psi[0], Gam[0]
         nx, nu, Np, Nc = self.nx, self.nu, self.Np, self.Nc
+        Q = A_T.shape[0]
         n = nx + nu
-        Abar = np.zeros((n, n))
-        Abar[:nx, :nx] = A_T
-        Abar[:nx, nx:] = B_T
-        Abar[nx:, nx:] = np.eye(nu)
-        Bbar = np.vstack([B_T, np.eye(nu)])
-        wbar = np.concatenate([w_T, np.zeros(nu)])
-        # CA[j] = Cbar Abar^j, j = 0..Np (rows of the powers; Cbar selects the first nx rows).
-        CA = np.empty((Np + 1, nx, n))
-        P = np.eye(n)
+        Abar = np.zeros((Q, n, n))
+        Abar[:, :nx, :nx] = A_T
+        Abar[:, :nx, nx:] = B_T
+        Abar[:, nx:, nx:] = np.eye(nu)
+        Bbar = np.concatenate([B_T, np.broadcast_to(np.eye(nu), (Q, nu, nu))], axis=1)
+        wbar = np.concatenate([w_T, np.zeros((Q, nu))], axis=1)
+        # CA[j] = Cbar Abar^j, j = 0..Np (Cbar selects the first nx rows).
+        CA = np.empty((Np + 1, Q, nx, n))
+        P = np.broadcast_to(np.eye(n), (Q, n, n))
         for jj in range(Np + 1):
-            CA[jj] = P[:nx]
+            CA[jj] = P[:, :nx]
             P = P @ Abar
-        Lam = CA[1:].reshape(Np * nx, n)
-        M = CA[:Np] @ Bbar  # (Np, nx, nu): Cbar Abar^k Bbar
-        blocks = M[self._k] * self._mask  # (Np, Nc, nx, nu)
-        Psi = blocks.transpose(0, 2, 1, 3).reshape(Np * nx, Nc * nu)
-        G = CA[:Np] @ wbar  # (Np, nx)
-        Gam = np.cumsum(G, axis=0).reshape(Np * nx)
+        Lam = CA[1:].transpose(1, 0, 2, 3).reshape(Q, Np * nx, n)
+        M = CA[:Np] @ Bbar[None]  # (Np, Q, nx, nu): Cbar Abar^k Bbar
+        blocks = M[self._k] * self._mask  # (Np, Nc, Q, nx, nu)
+        Psi = blocks.transpose(2, 0, 3, 1, 4).reshape(Q, Np * nx, Nc * nu)
+        G = (CA[:Np] @ wbar[None, :, :, None])[..., 0]  # (Np, Q, nx)
+        Gam = np.cumsum(G, axis=0).transpose(1, 0, 2).reshape(Q, Np * nx)
         return Lam, Psi, Gam
 
 
@@ -205,11 +224,11 @@ def _pattern(rows: np.ndarray, cols: np.ndarray, shape) -> tuple[sp.csc_matrix, 
 
 @dataclass
 class MPCDiagnostics:
-    """Per-step solver records and event counters (never reset by ``reset()``; see ``clear``)."""
+    """Per-solve records and event counters over all QPs of a controller (see ``clear``)."""
 
     status: list[int] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
-    solve_time: list[float] = field(default_factory=list)  # s, OSQP's own run_time
+    solve_time: list[float] = field(default_factory=list)  # s, the solver's own time
     wall_time: list[float] = field(default_factory=list)  # s, update + solve through Python
     fallback: list[str] = field(default_factory=list)  # "", "shifted_plan" or "safe_stop"
     projected: int = 0  # commands moved onto the feasible input box after the solve
@@ -248,68 +267,21 @@ class MPCDiagnostics:
         return out
 
 
-class CondensedMPC:
-    """Shared machinery: the QP in OSQP, built once; status handling; fallbacks; diagnostics.
+class OSQPBackend:
+    """One OSQP instance per QP, built once (fixed sparsity), updated every period."""
 
-    Subclasses linearise their model and call :meth:`_solve_qp`. Inputs inside are
-    *deviations* ``u~ = u - u_lin`` from the linearisation input ``u_lin``.
-    """
-
-    soft_outputs: bool = False
-
-    def __init__(self, config: MPCConfig | None = None) -> None:
-        self.config = config = config or MPCConfig()
-        Np, Nc = config.Np, config.Nc
-        self.nz = 2 * Nc
-        self.nvar = self.nz + (1 if self.soft_outputs else 0)
-        self.condense = Condenser(Np, Nc)
-        Q = np.asarray(config.Q)
-        self._Qbar = np.kron(np.eye(Np), Q)
-        self._Rbar = np.kron(np.eye(Nc), np.asarray(config.R))
-        self.diagnostics = MPCDiagnostics()
-        self._build_solver()
-        self.reset()
-
-    # -- QP structure -------------------------------------------------------------------------
-    def _build_solver(self) -> None:
-        cfg, nz, nvar = self.config, self.nz, self.nvar
+    def __init__(self, nz: int, soft: bool, A_rows, A_cols, A_vals0, n_rows: int, Q: int, cfg):
+        self.nz, self.soft, self.Q = nz, soft, Q
+        nvar = nz + (1 if soft else 0)
         iu, ju = np.triu_indices(nz)
         prow, pcol = iu, ju
-        if self.soft_outputs:
+        if soft:
             prow = np.append(prow, nz)
             pcol = np.append(pcol, nz)
-        self._P, self._P_perm = _pattern(prow, pcol, (nvar, nvar))
-        self._triu = (iu, ju)
-
-        Ibar = self.condense.Ibar
-        rows, cols, vals = [np.arange(nz)], [np.arange(nz)], [np.ones(nz)]
-        ti, tj = np.nonzero(Ibar)
-        rows.append(nz + ti)
-        cols.append(tj)
-        vals.append(Ibar[ti, tj])
-        n_rows = 2 * nz
-        if self.soft_outputs:
-            ny = 3 * cfg.Np
-            # The Psi blocks: structurally dense below the block diagonal (ids in list order).
-            pi_, pj_ = np.nonzero(np.kron(self.condense._mask[:, :, 0, 0], np.ones((3, 2))))
-            self._psi_idx = (pi_, pj_)
-            # Offsets of the two Psi blocks in list order (du box, Ibar, Psi, slack col, Psi, ...).
-            self._psi_off = (nz + ti.size, nz + ti.size + pi_.size + ny)
-            for base, sign in ((n_rows, 1.0), (n_rows + ny, -1.0)):
-                rows += [base + pi_, base + np.arange(ny)]
-                cols += [pj_, np.full(ny, nz)]
-                vals += [np.zeros(pi_.size), np.full(ny, sign)]
-            rows.append(np.array([n_rows + 2 * ny]))
-            cols.append(np.array([nz]))
-            vals.append(np.ones(1))
-            n_rows += 2 * ny + 1
-        rows_a = np.concatenate(rows)
-        cols_a = np.concatenate(cols)
-        self._A_vals = np.concatenate(vals)
-        self._A, self._A_perm = _pattern(rows_a, cols_a, (n_rows, nvar))
-        self._A.data = self._A_vals[self._A_perm]
-        self.n_rows = n_rows
-        P = self._P.copy()
+        P, self._P_perm = _pattern(prow, pcol, (nvar, nvar))
+        self._pidx = (prow, pcol)  # upper triangle (and the slack diagonal), list order
+        A, self._A_perm = _pattern(A_rows, A_cols, (n_rows, nvar))
+        A.data = A_vals0[self._A_perm]
         P.data = np.ones_like(P.data)
         settings = dict(
             verbose=False,
@@ -322,112 +294,265 @@ class CondensedMPC:
         )
         if cfg.time_limit > 0.0:
             settings["time_limit"] = cfg.time_limit
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P,
-            np.zeros(nvar),
-            self._A,
-            -np.ones(n_rows),
-            np.ones(n_rows),
-            **settings,
-        )
+        self.solvers = []
+        for _ in range(Q):
+            s = osqp.OSQP()
+            s.setup(P, np.zeros(nvar), A, -np.ones(n_rows), np.ones(n_rows), **settings)
+            self.solvers.append(s)
+
+    def solve(self, H, q, A_vals, A_dense, lo, hi):
+        """Returns ``(x (Q, nvar) or NaN rows, status (Q,), iters, solve_time, wall)``."""
+        Q = self.Q
+        Px = H[:, self._pidx[0], self._pidx[1]][:, self._P_perm]
+        out = np.full((Q, q.shape[1]), np.nan)
+        status = np.empty(Q, dtype=np.int64)
+        iters = np.zeros(Q, dtype=np.int64)
+        stime = np.zeros(Q)
+        wall = np.zeros(Q)
+        for i, s in enumerate(self.solvers):
+            t0 = time.perf_counter()
+            try:
+                if A_vals is None:
+                    s.update(Px=Px[i], q=q[i], l=lo[i], u=hi[i])
+                else:
+                    s.update(Px=Px[i], Ax=A_vals[i][self._A_perm], q=q[i], l=lo[i], u=hi[i])
+                res = s.solve(raise_error=False)
+                status[i] = int(res.info.status_val)
+                if res.x is not None:
+                    out[i] = res.x
+                iters[i], stime[i] = int(res.info.iter), float(res.info.run_time)
+            except Exception:  # OSQP raises on invalid data (e.g. l > u); a failed solve
+                status[i] = STATUS_EXCEPTION
+            wall[i] = time.perf_counter() - t0
+        return out, status, iters, stime, wall
+
+
+class DAQPBackend:
+    """Dense dual active-set solves (DAQP), exact up to its tolerances; one call per QP.
+
+    The increment box (and ``eps >= 0``) are passed as DAQP's simple bounds, the other rows
+    as its general constraints.
+    """
+
+    def __init__(self, nz: int, soft: bool, n_rows: int, Q: int, cfg):
+        try:
+            import daqp
+        except ImportError as exc:  # pragma: no cover - daqp is a core dependency
+            raise ImportError("solver='daqp' needs the daqp package: pip install daqp") from exc
+        self.daqp = daqp
+        self.nz, self.soft, self.Q, self.cfg = nz, soft, Q, cfg
+        nvar = nz + (1 if soft else 0)
+        simple = list(range(nz)) + ([n_rows - 1] if soft else [])
+        general = [r for r in range(nz, n_rows - (1 if soft else 0))]
+        self.order = np.array(simple + general)  # DAQP row order -> our rows
+        self.n_general = len(general)
+        self.nvar = nvar
+        self._lam = [None] * Q
+
+    def solve(self, H, q, A_vals, A_dense, lo, hi):
+        Q, nv = self.Q, self.nvar
+        out = np.full((Q, nv), np.nan)
+        status = np.empty(Q, dtype=np.int64)
+        iters = np.zeros(Q, dtype=np.int64)
+        stime = np.zeros(Q)
+        wall = np.zeros(Q)
+        gen = self.order[nv:]
+        for i in range(Q):
+            t0 = time.perf_counter()
+            A = np.ascontiguousarray(A_dense[i][gen])
+            bu = np.ascontiguousarray(hi[i][self.order])
+            bl = np.ascontiguousarray(lo[i][self.order])
+            try:
+                x, _, flag, info = self.daqp.solve(
+                    np.ascontiguousarray(H[i]),
+                    np.ascontiguousarray(q[i]),
+                    A,
+                    bu,
+                    bl,
+                    iter_limit=self.cfg.max_iter,
+                )
+                status[i] = DAQP_STATUS.get(int(flag), 11)
+                out[i] = x
+                iters[i] = int(info["iterations"])
+                stime[i] = float(info["solve_time"])
+            except Exception:
+                status[i] = STATUS_EXCEPTION
+            wall[i] = time.perf_counter() - t0
+        return out, status, iters, stime, wall
+
+
+class BatchedMPC:
+    """Shared machinery for Q QPs of one structure: condensing, bounds, backend, fallbacks.
+
+    Subclasses linearise their model and call :meth:`_solve`. Inputs inside are *deviations*
+    ``u~ = u - u_lin`` from the linearisation input ``u_lin``. Fallbacks (per QP): statuses
+    other than solved / solved-inaccurate (or a non-finite solution, or a solver exception)
+    use the next increment of the last accepted plan ("shifted plan", at most ``Nc - 1``
+    times in a row), then a "safe stop" (the largest allowed step towards zero velocity).
+    Every command is then clipped to the rate box and the input box (15).
+    """
+
+    soft_outputs: bool = False
+
+    def __init__(self, config: MPCConfig | None, Q: int) -> None:
+        self.config = cfg = config or MPCConfig()
+        self.Q = Q
+        Np, Nc = cfg.Np, cfg.Nc
+        self.nz = nz = 2 * Nc
+        self.nvar = nz + (1 if self.soft_outputs else 0)
+        self.condense = Condenser(Np, Nc)
+        self._Qbar = np.kron(np.eye(Np), np.asarray(cfg.Q))
+        self._Rbar = np.kron(np.eye(Nc), np.asarray(cfg.R))
+        self.diagnostics = MPCDiagnostics()
+        self._build_structure()
+        if cfg.solver == "osqp":
+            self.backend = OSQPBackend(
+                nz,
+                self.soft_outputs,
+                self._A_rows,
+                self._A_cols,
+                self._A_vals0,
+                self.n_rows,
+                Q,
+                cfg,
+            )
+        else:
+            self.backend = DAQPBackend(nz, self.soft_outputs, self.n_rows, Q, cfg)
+        self.reset()
+
+    @property
+    def _solver(self):
+        """The first OSQP instance (for tests and inspection)."""
+        return self.backend.solvers[0]
+
+    def _build_structure(self) -> None:
+        cfg, nz = self.config, self.nz
+        Ibar = self.condense.Ibar
+        rows, cols, vals = [np.arange(nz)], [np.arange(nz)], [np.ones(nz)]
+        ti, tj = np.nonzero(Ibar)
+        rows.append(nz + ti)
+        cols.append(tj)
+        vals.append(Ibar[ti, tj])
+        n_rows = 2 * nz
+        if self.soft_outputs:
+            ny = 3 * cfg.Np
+            pi_, pj_ = np.nonzero(np.kron(self.condense._mask[:, :, 0, 0, 0], np.ones((3, 2))))
+            self._psi_idx = (pi_, pj_)
+            # Offsets of the two Psi blocks in list order (du box, Ibar, Psi, slack col, Psi, ...).
+            self._psi_off = (nz + ti.size, nz + ti.size + pi_.size + ny)
+            for base, sign in ((n_rows, 1.0), (n_rows + ny, -1.0)):
+                rows += [base + pi_, base + np.arange(ny)]
+                cols += [pj_, np.full(ny, nz)]
+                vals += [np.zeros(pi_.size), np.full(ny, sign)]
+            rows.append(np.array([n_rows + 2 * ny]))
+            cols.append(np.array([nz]))
+            vals.append(np.ones(1))
+            n_rows += 2 * ny + 1
+        self._A_rows = np.concatenate(rows)
+        self._A_cols = np.concatenate(cols)
+        self._A_vals0 = np.concatenate(vals)
+        self.n_rows = n_rows
+        A0 = np.zeros((n_rows, self.nvar))
+        A0[self._A_rows, self._A_cols] = self._A_vals0
+        self._A_dense0 = A0
 
     def reset(self) -> None:
-        """Forget the previous plan (the solver stays built; its warm start is kept)."""
-        self._plan: np.ndarray | None = None
-        self._plan_age = 0
-        self.last_prediction: np.ndarray | None = None
-        self.last_slack = 0.0
+        """Forget the previous plans and inputs (solvers stay built; warm starts are kept)."""
+        Q, Nc = self.Q, self.config.Nc
+        self._plan = np.zeros((Q, Nc, 2))
+        self._has_plan = np.zeros(Q, dtype=bool)
+        self._plan_age = np.zeros(Q, dtype=np.int64)
+        self._u_prev = np.zeros((Q, 2))  # absolute previous commands (zero at start)
+        self.last_predictions: np.ndarray | None = None
+        self.last_slacks = np.zeros(Q)
 
-    # -- one solve ----------------------------------------------------------------------------
-    def _solve_qp(
-        self,
-        A_T: np.ndarray,
-        B_T: np.ndarray,
-        w_T: np.ndarray,
-        x_err: np.ndarray,
-        u_prev_dev: np.ndarray,
-        u_lo_dev: np.ndarray,
-        u_hi_dev: np.ndarray,
-        stop_dev: np.ndarray,
-        y_lo: np.ndarray | None = None,
-        y_hi: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Solve one period; returns the deviation command ``u~(k)`` (finite, inside the box).
-
-        ``stop_dev`` is the deviation of the safe-stop input (zero velocity) for fallback 2.
-        """
-        cfg, nz, Nc = self.config, self.nz, self.config.Nc
-        Lam, Psi, Gam = self.condense(A_T, B_T, w_T)
-        xbar = np.concatenate([x_err, u_prev_dev])
-        free = Lam @ xbar + Gam  # Y_ref = 0: the references are zero errors
-        QPsi = self._Qbar @ Psi
-        H = 2.0 * (Psi.T @ QPsi + self._Rbar)
-        g = 2.0 * (QPsi.T @ free)
-        Px_list = H[self._triu]
-        q = g
+    def _buffers(self) -> None:
+        """Per-call arrays whose constant parts are filled once."""
+        cfg, nz, Q = self.config, self.nz, self.Q
+        self._lo = np.empty((Q, self.n_rows))
+        self._hi = np.empty((Q, self.n_rows))
+        du_max = np.tile(cfg.du_max, cfg.Nc)
+        self._lo[:, :nz], self._hi[:, :nz] = -du_max, du_max
         if self.soft_outputs:
-            Px_list = np.append(Px_list, 2.0 * cfg.slack_weight)
-            q = np.append(g, 0.0)
-        du_max = np.tile(cfg.du_max, Nc)
-        l = [-du_max, np.tile(u_lo_dev - u_prev_dev, Nc)]
-        u = [du_max, np.tile(u_hi_dev - u_prev_dev, Nc)]
-        Ax = None
-        if self.soft_outputs:
-            ylo = np.tile(y_lo, cfg.Np) - free
-            yhi = np.tile(y_hi, cfg.Np) - free
-            inf = np.full(ylo.size, np.inf)
-            l += [ylo, -inf, [0.0]]
-            u += [inf, yhi, [np.inf]]
-            vals = self._A_vals
-            npsi = self._psi_idx[0].size
-            psi_vals = Psi[self._psi_idx]
-            o1, o2 = self._psi_off
-            vals[o1 : o1 + npsi] = psi_vals
-            vals[o2 : o2 + npsi] = psi_vals
-            Ax = vals[self._A_perm]
-        lo = np.concatenate(l)
-        hi = np.concatenate(u)
-
-        t0 = time.perf_counter()
-        try:
-            if Ax is None:
-                self._solver.update(Px=Px_list[self._P_perm], q=q, l=lo, u=hi)
-            else:
-                self._solver.update(Px=Px_list[self._P_perm], Ax=Ax, q=q, l=lo, u=hi)
-            res = self._solver.solve(raise_error=False)
-            status = int(res.info.status_val)
-            x = res.x
-            iters, solve_time = int(res.info.iter), float(res.info.run_time)
-        except Exception:  # OSQP raises on invalid data (e.g. l > u); handled as a failed solve
-            status, x, iters, solve_time = STATUS_EXCEPTION, None, 0, 0.0
-        wall = time.perf_counter() - t0
-        d = self.diagnostics
-        d.status.append(status)
-        d.iterations.append(iters)
-        d.solve_time.append(solve_time)
-        d.wall_time.append(wall)
-
-        ok = status in ACCEPTED_STATUSES and x is not None and np.all(np.isfinite(x[:nz]))
-        if ok:
-            dU = np.array(x[:nz])
-            # Predicted outputs (error coordinates) and slack of the accepted plan.
-            self.last_prediction = (free + Psi @ dU).reshape(cfg.Np, 3)
-            self.last_slack = float(x[nz]) if self.soft_outputs else 0.0
-            plan = dU.reshape(Nc, 2)
-            self._plan, self._plan_age = plan, 0
-            du = plan[0]
-            d.fallback.append("")
-        elif self._plan is not None and self._plan_age + 1 < Nc:
-            # Fallback 1: the next increment of the last accepted plan (shifted plan).
-            self._plan_age += 1
-            du = self._plan[self._plan_age]
-            d.fallback.append("shifted_plan")
+            ny = 3 * cfg.Np
+            r0 = 2 * nz
+            self._hi[:, r0 : r0 + ny] = np.inf
+            self._lo[:, r0 + ny : r0 + 2 * ny] = -np.inf
+            self._lo[:, -1], self._hi[:, -1] = 0.0, np.inf
+            self._H = np.zeros((Q, nz + 1, nz + 1))
+            self._H[:, nz, nz] = 2.0 * cfg.slack_weight
+            self._g = np.zeros((Q, nz + 1))
+            self._A_vals = np.tile(self._A_vals0, (Q, 1))
+            self._A_dense = np.tile(self._A_dense0, (Q, 1, 1))
         else:
-            # Fallback 2: safe stop, decelerate towards zero velocity as fast as allowed.
-            self._plan = None
-            du = stop_dev - u_prev_dev
-            d.fallback.append("safe_stop")
+            self._A_dense = np.broadcast_to(self._A_dense0, (Q,) + self._A_dense0.shape)
+
+    def _solve(
+        self, A_T, B_T, w_T, x_err, u_prev_dev, u_lo_dev, u_hi_dev, stop_dev, y_lo=None, y_hi=None
+    ) -> np.ndarray:
+        """Solve all Q QPs of one period; returns the deviation commands ``u~(k)`` (Q, 2).
+
+        Shapes: ``A_T`` (Q, 3, 3), ``B_T`` (Q, 3, 2), ``w_T``/``x_err``/``y_lo``/``y_hi``
+        (Q, 3), the rest (Q, 2).
+        """
+        cfg, nz, Nc, Q = self.config, self.nz, self.config.Nc, self.Q
+        if not hasattr(self, "_lo"):
+            self._buffers()
+        Lam, Psi, Gam = self.condense(A_T, B_T, w_T)
+        xbar = np.concatenate([x_err, u_prev_dev], axis=-1)
+        free = (Lam @ xbar[..., None])[..., 0] + Gam  # Y_ref = 0: the references are zero errors
+        QPsi = self._Qbar @ Psi
+        PsiT = Psi.transpose(0, 2, 1)
+        Hz = 2.0 * (PsiT @ QPsi + self._Rbar)
+        gz = 2.0 * (QPsi.transpose(0, 2, 1) @ free[..., None])[..., 0]
+        lo, hi = self._lo, self._hi
+        lo[:, nz : 2 * nz] = np.tile(u_lo_dev - u_prev_dev, Nc)
+        hi[:, nz : 2 * nz] = np.tile(u_hi_dev - u_prev_dev, Nc)
+        A_vals = None
+        A_dense = self._A_dense
+        if self.soft_outputs:
+            H, g = self._H, self._g
+            H[:, :nz, :nz] = Hz
+            g[:, :nz] = gz
+            ny = 3 * cfg.Np
+            r0 = 2 * nz
+            lo[:, r0 : r0 + ny] = np.tile(y_lo, cfg.Np) - free
+            hi[:, r0 + ny : r0 + 2 * ny] = np.tile(y_hi, cfg.Np) - free
+            psi_vals = Psi[:, self._psi_idx[0], self._psi_idx[1]]
+            A_vals = self._A_vals
+            npsi = psi_vals.shape[1]
+            o1, o2 = self._psi_off
+            A_vals[:, o1 : o1 + npsi] = psi_vals
+            A_vals[:, o2 : o2 + npsi] = psi_vals
+            if cfg.solver == "daqp":
+                A_dense[:, r0 : r0 + ny, :nz] = Psi
+                A_dense[:, r0 + ny : r0 + 2 * ny, :nz] = Psi
+        else:
+            H, g = Hz, gz
+        x, status, iters, stime, wall = self.backend.solve(H, g, A_vals, A_dense, lo, hi)
+        d = self.diagnostics
+        d.status.extend(status.tolist())
+        d.iterations.extend(iters.tolist())
+        d.solve_time.extend(stime.tolist())
+        d.wall_time.extend(wall.tolist())
+
+        ok = ((status == 1) | (status == 2)) & np.all(np.isfinite(x[:, :nz]), axis=1)
+        dU = np.where(ok[:, None], x[:, :nz], 0.0)
+        self.last_predictions = (free + (Psi @ dU[..., None])[..., 0]).reshape(Q, cfg.Np, 3)
+        self.last_slacks = np.where(ok, x[:, nz], 0.0) if self.soft_outputs else np.zeros(Q)
+        # Fallbacks, per QP (see the class docstring).
+        du = np.empty((Q, 2))
+        self._plan[ok] = dU[ok].reshape(-1, Nc, 2)
+        self._has_plan[ok] = True
+        self._plan_age[ok] = 0
+        du[ok] = self._plan[ok, 0]
+        shift = ~ok & self._has_plan & (self._plan_age + 1 < Nc)
+        self._plan_age[shift] += 1
+        du[shift] = self._plan[shift, self._plan_age[shift]]
+        stop = ~ok & ~shift
+        self._has_plan[stop] = False
+        du[stop] = stop_dev[stop] - u_prev_dev[stop]
+        d.fallback.extend(np.where(ok, "", np.where(shift, "shifted_plan", "safe_stop")).tolist())
         return self._project(u_prev_dev, du, u_lo_dev, u_hi_dev)
 
     def _project(self, u_prev, du, u_lo, u_hi) -> np.ndarray:
@@ -439,19 +564,40 @@ class CondensedMPC:
         du_max = self.config.du_max
         du_c = np.clip(du, -du_max, du_max)
         cmd = np.clip(u_prev + du_c, u_lo, u_hi)
-        if np.any(np.abs(cmd - (u_prev + du)) > 1e-6):
-            self.diagnostics.projected += 1
+        self.diagnostics.projected += int(np.sum(np.any(np.abs(cmd - (u_prev + du)) > 1e-6, -1)))
         return cmd
 
 
-@dataclass(frozen=True)
-class LeaderMPCOutput:
-    command: np.ndarray  # [v_d, w_d] absolute, m/s and rad/s
-    error: np.ndarray  # q_l - q_r (theta wrapped)
+def leader_linearisation(ref_pose, ref_vel, d: float, include_d: bool):
+    """``A``, ``B``, ``w`` of the leader's error dynamics at the reference, batched (Q, ...)."""
+    th, vr, wr = ref_pose[..., 2], ref_vel[..., 0], ref_vel[..., 1]
+    c, s = np.cos(th), np.sin(th)
+    shape = th.shape
+    A = np.zeros(shape + (3, 3))
+    B = np.zeros(shape + (3, 2))
+    w = np.zeros(shape + (3,))
+    A[..., 0, 2] = -vr * s
+    A[..., 1, 2] = vr * c
+    B[..., 0, 0] = c
+    B[..., 1, 0] = s
+    B[..., 2, 1] = 1.0
+    if include_d and d != 0.0:
+        A[..., 0, 2] -= d * wr * c
+        A[..., 1, 2] -= d * wr * s
+        B[..., 0, 1], B[..., 1, 1] = -d * s, d * c
+        w[..., 0], w[..., 1] = -d * wr * s, d * wr * c
+    return A, B, w
 
 
-class LeaderMPC(CondensedMPC):
-    """Motion MPC (13)/(17) of the leader: error state ``q_l - q_r``, input ``[v, w] - [v_r, w_r]``.
+def _discretise_batch(A, B, w, T, method):
+    if method == "euler":
+        return np.eye(3) + T * A, T * B, T * w
+    out = [discretise(a, b, ww, T, method) for a, b, ww in zip(A, B, w)]
+    return tuple(np.stack(x) for x in zip(*out))
+
+
+class BatchedLeaderMPC(BatchedMPC):
+    """Motion MPC (13)/(17) for ``batch`` leaders: error ``q_l - q_r``, input ``[v, w] - [v_r, w_r]``.
 
     Point-mass model linearised at the reference (``include_d=False``, the paper's printed
     matrices): ``A = [[0,0,-v_r sin th_r],[0,0,v_r cos th_r],[0,0,0]]``,
@@ -461,34 +607,25 @@ class LeaderMPC(CondensedMPC):
 
     soft_outputs = False
 
-    def reset(self) -> None:
-        super().reset()
-        self.u_prev = np.zeros(2)  # absolute previous command (PAPER_NOTES: zero at start)
+    def __init__(self, config: MPCConfig | None = None, batch: int = 1) -> None:
+        super().__init__(config, batch)
 
-    def __call__(
-        self, pose: np.ndarray, ref_pose: np.ndarray, ref_vel: np.ndarray, d: float = 0.0
-    ) -> np.ndarray:
+    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0) -> np.ndarray:
+        """Commands ``[v_d, w_d]`` (batch, 2) from poses (batch, 3) and references."""
         cfg = self.config
-        th, vr, wr = float(ref_pose[2]), float(ref_vel[0]), float(ref_vel[1])
-        c, s = np.cos(th), np.sin(th)
-        A = np.array([[0.0, 0.0, -vr * s], [0.0, 0.0, vr * c], [0.0, 0.0, 0.0]])
-        B = np.array([[c, 0.0], [s, 0.0], [0.0, 1.0]])
-        w = np.zeros(3)
-        if cfg.include_d and d != 0.0:
-            A[0, 2] -= d * wr * c
-            A[1, 2] -= d * wr * s
-            B[0, 1], B[1, 1] = -d * s, d * c
-            w = np.array([-d * wr * s, d * wr * c, 0.0])
-        A_T, B_T, w_T = discretise(A, B, w, cfg.T, cfg.discretisation)
-        err = np.asarray(pose, dtype=float) - np.asarray(ref_pose, dtype=float)
-        err[2] = wrap_angle(err[2])
-        u_lin = np.array([vr, wr])
+        pose = np.asarray(pose, dtype=float).reshape(self.Q, 3)
+        ref_pose = np.asarray(ref_pose, dtype=float).reshape(self.Q, 3)
+        ref_vel = np.asarray(ref_vel, dtype=float).reshape(self.Q, 2)
+        A, B, w = leader_linearisation(ref_pose, ref_vel, d, cfg.include_d)
+        A_T, B_T, w_T = _discretise_batch(A, B, w, cfg.T, cfg.discretisation)
+        err = pose - ref_pose
+        err[:, 2] = wrap_angle(err[:, 2])
         lo, hi = cfg.u_bounds
-        cmd_dev = self._solve_qp(
-            A_T, B_T, w_T, err, self.u_prev - u_lin, lo - u_lin, hi - u_lin, -u_lin
+        cmd_dev = self._solve(
+            A_T, B_T, w_T, err, self._u_prev - ref_vel, lo - ref_vel, hi - ref_vel, -ref_vel
         )
-        self.u_prev = cmd_dev + u_lin
-        return self.u_prev.copy()
+        self._u_prev = cmd_dev + ref_vel
+        return self._u_prev.copy()
 
 
 def rigid_follower_velocity(desired: np.ndarray, leader_vel: np.ndarray) -> np.ndarray:
@@ -509,13 +646,13 @@ def rigid_follower_velocity(desired: np.ndarray, leader_vel: np.ndarray) -> np.n
     return np.stack([vf, np.broadcast_to(wl, np.shape(vf))], axis=-1)
 
 
-class FollowerMPC(CondensedMPC):
-    """Formation MPC (14)/(19): error state ``X - X^d``, input ``[v_f, w_f] - u_ref``.
+class BatchedFollowerMPC(BatchedMPC):
+    """Formation MPC (14)/(19) for ``batch`` x ``n`` followers: error ``X - X^d``.
 
     Linearised at ``X^d`` and the follower reference velocity ``u_ref`` with the leader's
     measured ``(v_l, w_l)`` in the ``a_ij`` terms. ``X^d`` is not an equilibrium of (12) when
     ``d != 0``; the known residual ``f(X^d, u_ref)`` is carried as the affine term ``w``.
-    Output constraints (18) are soft, with one slack.
+    Output constraints (18) are soft, with one slack per QP.
     """
 
     soft_outputs = True
@@ -525,58 +662,119 @@ class FollowerMPC(CondensedMPC):
         desired: np.ndarray,
         config: MPCConfig | None = None,
         u_ref: np.ndarray | None = None,
+        batch: int = 1,
     ) -> None:
         desired = np.asarray(desired, dtype=float)
-        if desired.shape != (3,) or not np.all(np.isfinite(desired)):
-            raise ValueError(f"desired must be a finite [rho, psi, beta], got {desired!r}")
-        if desired[0] <= 0:
-            raise ValueError(f"desired rho must be > 0, got {desired[0]!r}")
+        if desired.ndim == 1:
+            desired = desired[None]
+        if desired.ndim != 2 or desired.shape[1] != 3 or not np.all(np.isfinite(desired)):
+            raise ValueError(f"desired must be finite [rho, psi, beta] rows, got {desired!r}")
+        if np.any(desired[:, 0] <= 0):
+            raise ValueError(f"desired rho must be > 0, got {desired[:, 0].tolist()!r}")
         self.desired = desired
-        self.u_ref = None if u_ref is None else np.asarray(u_ref, dtype=float)
-        super().__init__(config)
+        self.n = len(desired)
+        self.batch = batch
+        self.u_ref = None if u_ref is None else np.asarray(u_ref, dtype=float).reshape(self.n, 2)
+        super().__init__(config, batch * self.n)
         cfg = self.config
-        self._y_lo = np.array(
-            [cfg.rho_bounds[0] - desired[0], -cfg.psi_dev_max, cfg.beta_bounds[0] - desired[2]]
+        self._y_lo = np.stack(
+            [
+                cfg.rho_bounds[0] - desired[:, 0],
+                np.full(self.n, -cfg.psi_dev_max),
+                cfg.beta_bounds[0] - desired[:, 2],
+            ],
+            -1,
         )
-        self._y_hi = np.array(
-            [cfg.rho_bounds[1] - desired[0], cfg.psi_dev_max, cfg.beta_bounds[1] - desired[2]]
+        self._y_hi = np.stack(
+            [
+                cfg.rho_bounds[1] - desired[:, 0],
+                np.full(self.n, cfg.psi_dev_max),
+                cfg.beta_bounds[1] - desired[:, 2],
+            ],
+            -1,
         )
 
-    def reset(self) -> None:
-        super().reset()
-        self.u_prev = np.zeros(2)
-
-    def __call__(
-        self,
-        formation: np.ndarray,
-        leader_vel: np.ndarray,
-        d: float,
-        leader_ref_vel: np.ndarray | None = None,
-    ) -> np.ndarray:
-        cfg, Xd = self.config, self.desired
+    def __call__(self, formation, leader_vel, d: float, leader_ref_vel=None) -> np.ndarray:
+        """Commands (batch, n, 2) from formation states (batch, n, 3) and leader velocities
+        (batch, 2)."""
+        cfg, B, n = self.config, self.batch, self.n
+        X = np.asarray(formation, dtype=float).reshape(B, n, 3)
+        lv = np.broadcast_to(np.asarray(leader_vel, dtype=float).reshape(B, 1, 2), (B, n, 2))
+        Xd = np.broadcast_to(self.desired, (B, n, 3))
         if self.u_ref is not None:
-            u_lin = self.u_ref
+            u_lin = np.broadcast_to(self.u_ref, (B, n, 2))
         else:
-            base = leader_vel if leader_ref_vel is None else leader_ref_vel
-            u_lin = rigid_follower_velocity(Xd, np.asarray(base, dtype=float))
-        lv = np.asarray(leader_vel, dtype=float)
-        A, B = formation_jacobians(Xd, u_lin, lv, d)
-        f0 = formation_rhs(Xd, u_lin, lv, d)
-        A_T, B_T, w_T = discretise(A, B, f0, cfg.T, cfg.discretisation)
-        err = np.asarray(formation, dtype=float) - Xd
-        err[1:] = wrap_angle(err[1:])
+            base = (
+                lv
+                if leader_ref_vel is None
+                else np.broadcast_to(
+                    np.asarray(leader_ref_vel, dtype=float).reshape(B, 1, 2), (B, n, 2)
+                )
+            )
+            u_lin = rigid_follower_velocity(Xd, base)
+        Q = B * n
+        Xd_q, u_q, lv_q = Xd.reshape(Q, 3), u_lin.reshape(Q, 2), lv.reshape(Q, 2)
+        A, Bm = formation_jacobians(Xd_q, u_q, lv_q, d)
+        f0 = formation_rhs(Xd_q, u_q, lv_q, d)
+        A_T, B_T, w_T = _discretise_batch(A, Bm, f0, cfg.T, cfg.discretisation)
+        err = X.reshape(Q, 3) - Xd_q
+        err[:, 1:] = wrap_angle(err[:, 1:])
         lo, hi = cfg.u_bounds
-        cmd_dev = self._solve_qp(
-            A_T,
-            B_T,
-            w_T,
-            err,
-            self.u_prev - u_lin,
-            lo - u_lin,
-            hi - u_lin,
-            -u_lin,
-            self._y_lo,
-            self._y_hi,
+        ylo = np.tile(self._y_lo, (B, 1))
+        yhi = np.tile(self._y_hi, (B, 1))
+        cmd_dev = self._solve(
+            A_T, B_T, w_T, err, self._u_prev - u_q, lo - u_q, hi - u_q, -u_q, ylo, yhi
         )
-        self.u_prev = cmd_dev + u_lin
-        return self.u_prev.copy()
+        self._u_prev = cmd_dev + u_q
+        return self._u_prev.reshape(B, n, 2).copy()
+
+
+class LeaderMPC(BatchedLeaderMPC):
+    """The motion MPC for one leader: ``__call__(pose (3,), ref_pose, ref_vel, d) -> (2,)``."""
+
+    def __init__(self, config: MPCConfig | None = None) -> None:
+        super().__init__(config, 1)
+
+    @property
+    def u_prev(self) -> np.ndarray:
+        return self._u_prev[0]
+
+    @u_prev.setter
+    def u_prev(self, value) -> None:
+        self._u_prev[0] = value
+
+    @property
+    def last_prediction(self):
+        return None if self.last_predictions is None else self.last_predictions[0]
+
+    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0) -> np.ndarray:
+        return super().__call__(pose, ref_pose, ref_vel, d)[0]
+
+
+class FollowerMPC(BatchedFollowerMPC):
+    """The formation MPC for one follower: ``__call__(X (3,), leader_vel, d) -> (2,)``."""
+
+    def __init__(self, desired, config: MPCConfig | None = None, u_ref=None) -> None:
+        desired = np.asarray(desired, dtype=float)
+        if desired.shape != (3,):
+            raise ValueError(f"desired must be a finite [rho, psi, beta], got {desired!r}")
+        super().__init__(desired, config, u_ref, 1)
+
+    @property
+    def u_prev(self) -> np.ndarray:
+        return self._u_prev[0]
+
+    @u_prev.setter
+    def u_prev(self, value) -> None:
+        self._u_prev[0] = value
+
+    @property
+    def last_prediction(self):
+        return None if self.last_predictions is None else self.last_predictions[0]
+
+    @property
+    def last_slack(self) -> float:
+        return float(self.last_slacks[0])
+
+    def __call__(self, formation, leader_vel, d: float, leader_ref_vel=None) -> np.ndarray:
+        return super().__call__(formation, leader_vel, d, leader_ref_vel)[0, 0]

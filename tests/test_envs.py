@@ -83,7 +83,11 @@ def test_registered_time_limits_match_episode_length():
 def test_declared_spaces_match_returned_observations():
     env = formation_v0.parallel_env(preset="realistic", inner_dt=1e-2, n_followers=3)
     obs, infos = env.reset(seed=1)
-    for _ in range(20):
+    for i, a in enumerate(env.possible_agents):
+        env.action_space(a).seed(i)
+    for _ in range(40):
+        if not env.agents:
+            obs, infos = env.reset()
         for a in env.agents:
             sp = env.observation_space(a)
             assert obs[a].shape == sp.shape and obs[a].dtype == sp.dtype
