@@ -115,7 +115,9 @@ class MPCConfig:
     time_limit: float = 0.0  # s, 0 = none
     polish: bool = False
     scaling: int = 10  # OSQP's Ruiz scaling iterations (0 = off: ~40% faster here, see docs)
-    solver: str = "osqp"  # QP backend: "osqp" (the paper's, sparse ADMM) or "daqp" (dense, exact)
+    # QP backend: "daqp" (dense dual active set, exact; measured 5-20x faster per QP here, see
+    # docs/fast-reference.md) or "osqp" (sparse ADMM, the paper's choice).
+    solver: str = "daqp"
 
     def __post_init__(self) -> None:
         check_positive("T", self.T)
@@ -231,12 +233,16 @@ class MPCDiagnostics:
     solve_time: list[float] = field(default_factory=list)  # s, the solver's own time
     wall_time: list[float] = field(default_factory=list)  # s, update + solve through Python
     fallback: list[str] = field(default_factory=list)  # "", "shifted_plan" or "safe_stop"
-    projected: int = 0  # commands moved onto the feasible input box after the solve
+    projections: list[bool] = field(default_factory=list)  # command moved onto the input box
 
     def clear(self) -> None:
-        for f in ("status", "iterations", "solve_time", "wall_time", "fallback"):
+        for f in ("status", "iterations", "solve_time", "wall_time", "fallback", "projections"):
             getattr(self, f).clear()
-        self.projected = 0
+
+    @property
+    def projected(self) -> int:
+        """Number of commands moved onto the feasible input box after the solve."""
+        return int(sum(self.projections))
 
     @property
     def status_counts(self) -> dict[str, int]:
@@ -246,6 +252,17 @@ class MPCDiagnostics:
     def fallback_counts(self) -> dict[str, int]:
         c = Counter(f for f in self.fallback if f)
         return {"shifted_plan": c.get("shifted_plan", 0), "safe_stop": c.get("safe_stop", 0)}
+
+    def subset(self, i: int, n: int) -> MPCDiagnostics:
+        """Records of QP ``i`` of every group of ``n`` (e.g. one follower of a batched MPC)."""
+        return MPCDiagnostics(
+            self.status[i::n],
+            self.iterations[i::n],
+            self.solve_time[i::n],
+            self.wall_time[i::n],
+            self.fallback[i::n],
+            self.projections[i::n],
+        )
 
     def summary(self) -> dict:
         st = np.asarray(self.solve_time)
@@ -297,13 +314,18 @@ class OSQPBackend:
         self.solvers = []
         for _ in range(Q):
             s = osqp.OSQP()
-            s.setup(P, np.zeros(nvar), A, -np.ones(n_rows), np.ones(n_rows), **settings)
+            # each instance gets its own matrices: OSQP may keep and scale the data it is given
+            s.setup(
+                P.copy(), np.zeros(nvar), A.copy(), -np.ones(n_rows), np.ones(n_rows), **settings
+            )
             self.solvers.append(s)
 
     def solve(self, H, q, A_vals, A_dense, lo, hi):
         """Returns ``(x (Q, nvar) or NaN rows, status (Q,), iters, solve_time, wall)``."""
         Q = self.Q
-        Px = H[:, self._pidx[0], self._pidx[1]][:, self._P_perm]
+        # C order: OSQP reads the raw buffer of each row (a strided row gives garbage)
+        Px = np.ascontiguousarray(H[:, self._pidx[0], self._pidx[1]][:, self._P_perm])
+        q = np.ascontiguousarray(q)
         out = np.full((Q, q.shape[1]), np.nan)
         status = np.empty(Q, dtype=np.int64)
         iters = np.zeros(Q, dtype=np.int64)
@@ -404,6 +426,8 @@ class BatchedMPC:
         self._Qbar = np.kron(np.eye(Np), np.asarray(cfg.Q))
         self._Rbar = np.kron(np.eye(Nc), np.asarray(cfg.R))
         self.diagnostics = MPCDiagnostics()
+        #: set to a list to record every QP as dicts of H, g, A, l, u (for backend tests)
+        self.recorder: list | None = None
         self._build_structure()
         if cfg.solver == "osqp":
             self.backend = OSQPBackend(
@@ -529,6 +553,15 @@ class BatchedMPC:
                 A_dense[:, r0 + ny : r0 + 2 * ny, :nz] = Psi
         else:
             H, g = Hz, gz
+        if self.recorder is not None:
+            A_full = np.array(A_dense)
+            if self.soft_outputs:
+                r0, ny = 2 * nz, 3 * cfg.Np
+                A_full[:, r0 : r0 + ny, :nz] = Psi
+                A_full[:, r0 + ny : r0 + 2 * ny, :nz] = Psi
+            self.recorder.append(
+                dict(H=np.array(H), g=np.array(g), A=A_full, l=lo.copy(), u=hi.copy())
+            )
         x, status, iters, stime, wall = self.backend.solve(H, g, A_vals, A_dense, lo, hi)
         d = self.diagnostics
         d.status.extend(status.tolist())
@@ -564,7 +597,7 @@ class BatchedMPC:
         du_max = self.config.du_max
         du_c = np.clip(du, -du_max, du_max)
         cmd = np.clip(u_prev + du_c, u_lo, u_hi)
-        self.diagnostics.projected += int(np.sum(np.any(np.abs(cmd - (u_prev + du)) > 1e-6, -1)))
+        self.diagnostics.projections.extend(np.any(np.abs(cmd - (u_prev + du)) > 1e-6, -1).tolist())
         return cmd
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from baselines._scalar_loop import leader_period_scalar
 from baselines.atsmc import ATSMC, ATSMCConfig, ATSMCState
-from baselines.mpc import FollowerMPC, LeaderMPC, MPCConfig
+from baselines.mpc import BatchedFollowerMPC, BatchedLeaderMPC, MPCConfig
 from wmrf_env.disturbances import Disturbance, split_disturbance
 from wmrf_env.dynamics import step_robot
 from wmrf_env.formation import poses_to_formation
@@ -131,6 +131,9 @@ def leader_period(
 class ReferenceController:
     """The composite controller for one leader and ``len(desired)`` followers (Figure 2).
 
+    Batched over ``batch`` formations: every MPC of every formation is one QP of a batched
+    MPC (see :mod:`baselines.mpc`), solved together.
+
     Parameters
     ----------
     desired:
@@ -145,6 +148,8 @@ class ReferenceController:
     follower_u_ref:
         ``(n_followers, 2)`` linearisation velocities of the follower MPCs; ``None`` computes the
         rigid-formation velocity from the leader's reference velocity each period.
+    batch:
+        Number of formations controlled at once.
     """
 
     def __init__(
@@ -155,14 +160,17 @@ class ReferenceController:
         atsmc: ATSMCConfig | None = None,
         follower_mpc: MPCConfig | None = None,
         follower_u_ref=None,
+        batch: int = 1,
     ) -> None:
         self.model = model or RobotParams()
         desired = np.asarray(desired, dtype=float)
         if desired.ndim != 2 or desired.shape[1] != 3:
             raise ValueError(f"desired must have shape (n_followers, 3), got {desired.shape}")
         self.desired = desired
+        self.n = len(desired)
+        self.batch = batch
         self.mpc_config = mpc or MPCConfig()
-        self.leader_mpc = LeaderMPC(self.mpc_config)
+        self.leader_mpc = BatchedLeaderMPC(self.mpc_config, batch)
         fcfg = follower_mpc or self.mpc_config
         if follower_u_ref is not None:
             follower_u_ref = np.asarray(follower_u_ref, dtype=float)
@@ -171,10 +179,9 @@ class ReferenceController:
                     f"follower_u_ref must have shape ({len(desired)}, 2), "
                     f"got {follower_u_ref.shape}"
                 )
-        self.followers = [
-            FollowerMPC(desired[i], fcfg, None if follower_u_ref is None else follower_u_ref[i])
-            for i in range(len(desired))
-        ]
+        self.follower_mpc = (
+            BatchedFollowerMPC(desired, fcfg, follower_u_ref, batch) if self.n else None
+        )
         self.atsmc = ATSMC(self.model.inertia_diag, atsmc)
 
     @property
@@ -183,8 +190,8 @@ class ReferenceController:
 
     def reset(self) -> None:
         self.leader_mpc.reset()
-        for f in self.followers:
-            f.reset()
+        if self.follower_mpc is not None:
+            self.follower_mpc.reset()
 
     def plan(
         self,
@@ -193,17 +200,30 @@ class ReferenceController:
         follower_poses: np.ndarray,
         ref: ReferenceSample,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One outer step: ``(v_l^d(k), follower commands (n, 2))`` from the measured poses."""
-        d = self.model.d
-        vd = self.leader_mpc(leader_pose, ref.pose, ref.vel, d)
-        X = poses_to_formation(leader_pose[None], np.asarray(follower_poses), d)
-        cmds = np.empty((len(self.followers), 2))
-        for i, f in enumerate(self.followers):
-            cmds[i] = f(X[i], leader_vel, d, leader_ref_vel=ref.vel)
+        """One outer step: ``(v_l^d(k), follower commands)`` from the measured poses.
+
+        Batched shapes ``(B, 3)``, ``(B, 2)``, ``(B, n, 3)`` give ``(B, 2)``, ``(B, n, 2)``;
+        with ``batch == 1`` unbatched inputs give unbatched outputs.
+        """
+        single = np.ndim(leader_pose) == 1
+        B, n, d = self.batch, self.n, self.model.d
+        lp = np.asarray(leader_pose, dtype=float).reshape(B, 3)
+        lv = np.asarray(leader_vel, dtype=float).reshape(B, 2)
+        vd = self.leader_mpc(lp, np.reshape(ref.pose, (B, 3)), np.reshape(ref.vel, (B, 2)), d)
+        if n:
+            fp = np.asarray(follower_poses, dtype=float).reshape(B, n, 3)
+            X = poses_to_formation(lp[:, None, :], fp, d)
+            cmds = self.follower_mpc(X, lv, d, leader_ref_vel=np.reshape(ref.vel, (B, 2)))
+        else:
+            cmds = np.zeros((B, 0, 2))
+        if single:
+            return vd[0], cmds[0]
         return vd, cmds
 
     def diagnostics(self) -> dict:
+        """Solver summaries: the leader MPC, and one entry per follower (all formations)."""
+        fd = self.follower_mpc.diagnostics if self.follower_mpc is not None else None
         return {
             "leader_mpc": self.leader_mpc.diagnostics.summary(),
-            "follower_mpc": [f.diagnostics.summary() for f in self.followers],
+            "follower_mpc": [fd.subset(i, self.n).summary() for i in range(self.n)],
         }

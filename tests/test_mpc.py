@@ -96,9 +96,10 @@ def _leader_closed_form(cfg, pose, ref_pose, ref_vel, u_prev):
     return u_prev + dU[:2]
 
 
+@pytest.mark.parametrize("solver", ["osqp", "daqp"])
 @pytest.mark.parametrize("Q,R", [((1, 1, 1), (1, 1)), ((2.0, 0.5, 3.0), (0.3, 2.0))])
-def test_unconstrained_leader_mpc_equals_closed_form(Q, R):
-    cfg = MPCConfig(Q=Q, R=R, **WIDE)
+def test_unconstrained_leader_mpc_equals_closed_form(Q, R, solver):
+    cfg = MPCConfig(Q=Q, R=R, solver=solver, **WIDE)
     mpc = LeaderMPC(cfg)
     rng = np.random.default_rng(1)
     for _ in range(4):
@@ -114,8 +115,9 @@ def test_unconstrained_leader_mpc_equals_closed_form(Q, R):
         )
 
 
-def test_unconstrained_follower_mpc_equals_closed_form():
-    cfg = MPCConfig(**WIDE)
+@pytest.mark.parametrize("solver", ["osqp", "daqp"])
+def test_unconstrained_follower_mpc_equals_closed_form(solver):
+    cfg = MPCConfig(solver=solver, **WIDE)
     Xd = np.array([1.0, np.pi / 2, 0.0])
     mpc = FollowerMPC(Xd, cfg, u_ref=np.array([1.8, 0.2]))
     X = np.array([1.3, 1.4, 0.2])
@@ -148,8 +150,9 @@ def test_rigid_follower_velocity_gives_paper_values():
     )
 
 
-def test_constraints_respected_when_active():
-    cfg = MPCConfig()
+@pytest.mark.parametrize("solver", ["osqp", "daqp"])
+def test_constraints_respected_when_active(solver):
+    cfg = MPCConfig(solver=solver)
     mpc = LeaderMPC(cfg)
     ref_pose = np.zeros(3)
     pose = np.array([-30.0, 20.0, 2.5])  # huge error: every bound becomes active
@@ -208,7 +211,7 @@ class _FakeResult:
 @pytest.mark.parametrize("status", sorted(k for k in STATUS_NAMES if k > 0))
 @pytest.mark.parametrize("kind", ["leader", "follower"])
 def test_every_osqp_status_gives_finite_in_bounds_command(status, kind):
-    cfg = MPCConfig()
+    cfg = MPCConfig(solver="osqp")
     mpc = LeaderMPC(cfg) if kind == "leader" else FollowerMPC(np.array([1, np.pi / 2, 0]), cfg)
     args = (
         (np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
@@ -248,7 +251,7 @@ def test_every_osqp_status_gives_finite_in_bounds_command(status, kind):
 
 
 def test_max_iter_one_is_handled():
-    mpc = LeaderMPC(MPCConfig(max_iter=1))
+    mpc = LeaderMPC(MPCConfig(max_iter=1, solver="osqp"))
     cmd = mpc(np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
     assert mpc.diagnostics.status == [7]
     assert mpc.diagnostics.fallback == ["safe_stop"]
@@ -258,7 +261,7 @@ def test_max_iter_one_is_handled():
 
 
 def test_contradictory_bounds_primal_infeasible_is_handled():
-    cfg = MPCConfig()
+    cfg = MPCConfig(solver="osqp")
     mpc = LeaderMPC(cfg)
     mpc.u_prev = np.array([10.0, 0.0])  # outside [0, 4] by more than Nc increments can fix
     cmd = mpc(np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
@@ -273,7 +276,7 @@ def test_contradictory_bounds_primal_infeasible_is_handled():
 
 
 def test_solver_exception_is_handled():
-    mpc = LeaderMPC()
+    mpc = LeaderMPC(MPCConfig(solver="osqp"))
 
     def boom(**kw):
         raise ValueError("simulated OSQP data error")

@@ -1,0 +1,169 @@
+"""Batched MPC and QP backends: batch consistency, backend equivalence, DAQP statuses."""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+
+from baselines.mpc import (
+    BatchedFollowerMPC,
+    BatchedLeaderMPC,
+    FollowerMPC,
+    LeaderMPC,
+    MPCConfig,
+)
+from baselines.scenario import paper_scenario, simulate
+
+SOLVERS = ["osqp", "daqp"]
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_batched_leader_equals_single_leaders(solver):
+    rng = np.random.default_rng(0)
+    B = 5
+    cfg = MPCConfig(solver=solver)
+    batched = BatchedLeaderMPC(cfg, B)
+    singles = [LeaderMPC(cfg) for _ in range(B)]
+    ref_pose = np.column_stack([rng.normal(size=B), rng.normal(size=B), rng.uniform(-3, 3, B)])
+    ref_vel = np.tile([2.0, 0.2], (B, 1))
+    for k in range(8):
+        pose = ref_pose + rng.normal(scale=0.5, size=(B, 3))
+        out = batched(pose, ref_pose, ref_vel)
+        for i in range(B):
+            np.testing.assert_allclose(
+                out[i], singles[i](pose[i], ref_pose[i], ref_vel[i]), rtol=0, atol=1e-9
+            )
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_batched_followers_equal_single_followers(solver):
+    rng = np.random.default_rng(1)
+    des = np.array([[1.0, np.pi / 2, 0.0], [1.5, -np.pi / 2, 0.1], [2.0, np.pi, 0.0]])
+    B = 3
+    cfg = MPCConfig(solver=solver)
+    batched = BatchedFollowerMPC(des, cfg, batch=B)
+    singles = [[FollowerMPC(des[i], cfg) for i in range(3)] for _ in range(B)]
+    for _ in range(6):
+        X = des[None] + rng.normal(scale=[0.3, 0.3, 0.2], size=(B, 3, 3))
+        lv = np.column_stack([rng.uniform(1, 3, B), rng.uniform(-0.3, 0.3, B)])
+        out = batched(X, lv, 0.1)
+        for b in range(B):
+            for i in range(3):
+                np.testing.assert_allclose(
+                    out[b, i], singles[b][i](X[b, i], lv[b], 0.1), rtol=0, atol=1e-9
+                )
+
+
+@pytest.fixture(scope="module")
+def recorded_qps():
+    """QPs recorded along closed loops (paper scenario and a hard transient)."""
+    from baselines.reference import ReferenceController
+
+    ctrl_rec = []
+    orig = ReferenceController.__init__
+
+    def init(self, *a, **kw):
+        orig(self, *a, **kw)
+        self.leader_mpc.recorder = []
+        self.follower_mpc.recorder = []
+        ctrl_rec.append(self)
+
+    ReferenceController.__init__ = init
+    try:
+        simulate(paper_scenario(True, duration=8.0))
+        simulate(paper_scenario(True, duration=4.0, leader_pose=(14.0, -4.0, 2.0)))
+    finally:
+        ReferenceController.__init__ = orig
+    qps = []
+    for c in ctrl_rec:
+        for rec in (c.leader_mpc.recorder, c.follower_mpc.recorder):
+            for r in rec:
+                for i in range(r["H"].shape[0]):
+                    qps.append({k: v[i] for k, v in r.items()})
+    return qps[::2]
+
+
+def _solve_osqp(qp):
+    s = osqp.OSQP()
+    s.setup(
+        sp.csc_matrix(np.triu(qp["H"])),
+        qp["g"],
+        sp.csc_matrix(qp["A"]),
+        qp["l"],
+        qp["u"],
+        verbose=False,
+        eps_abs=1e-8,
+        eps_rel=1e-8,
+        max_iter=20000,
+        polishing=True,
+    )
+    r = s.solve(raise_error=False)
+    return r.x if r.info.status_val in (1, 2) else None
+
+
+def _solve_daqp(qp):
+    import daqp
+
+    n = qp["H"].shape[0]
+    A = qp["A"]
+    # every row is a general constraint here (no simple-bound shortcut): independent path
+    x, _, flag, _ = daqp.solve(qp["H"], qp["g"], np.ascontiguousarray(A), qp["u"], qp["l"])
+    assert flag == 1 and x.shape == (n,)
+    return x
+
+
+def _active(qp, x, tol):
+    r = qp["A"] @ x
+    return (np.abs(r - qp["l"]) <= tol) | (np.abs(qp["u"] - r) <= tol)
+
+
+def test_backends_agree_on_recorded_closed_loop_qps(recorded_qps):
+    """Stated tolerance: solutions within 1e-5 (inf-norm), identical active sets at 1e-7.
+
+    OSQP (ADMM) may not reach 1e-8 within 20,000 iterations on a hard transient QP; such QPs
+    (at most 1 %) are counted and skipped, DAQP must solve every one.
+    """
+    assert len(recorded_qps) > 100
+    n_active = n_skipped = 0
+    for qp in recorded_qps:
+        xd = _solve_daqp(qp)
+        xo = _solve_osqp(qp)
+        if xo is None:
+            n_skipped += 1
+            continue
+        np.testing.assert_allclose(xo, xd, rtol=0, atol=1e-5)
+        ao, ad = _active(qp, xo, 1e-7), _active(qp, xd, 1e-7)
+        assert np.array_equal(ao, ad)
+        n_active += int(ad.sum())
+    assert n_active > 0  # the set includes QPs with active constraints
+    assert n_skipped <= 0.01 * len(recorded_qps)
+
+
+def test_closed_loop_same_with_either_backend():
+    a = simulate(paper_scenario(True, duration=10.0, mpc=MPCConfig(solver="osqp")))
+    b = simulate(paper_scenario(True, duration=10.0, mpc=MPCConfig(solver="daqp")))
+    # OSQP solves to eps 1e-6 (DAQP exactly); the sliding-mode inner loop amplifies the
+    # difference a little, to ~1e-4 in the errors.
+    np.testing.assert_allclose(a.leader_error, b.leader_error, atol=5e-4)
+    np.testing.assert_allclose(a.formation_error, b.formation_error, atol=5e-4)
+
+
+def test_daqp_max_iter_and_infeasible_are_handled():
+    mpc = LeaderMPC(MPCConfig(solver="daqp", max_iter=1))
+    cmd = mpc(np.array([30.0, -10.0, 2.0]), np.zeros(3), np.array([2.0, 0.2]))
+    assert mpc.diagnostics.status_counts in ({"max_iter_reached": 1}, {"solved": 1})
+    assert np.all(np.isfinite(cmd))
+    mpc = LeaderMPC(MPCConfig(solver="daqp"))
+    mpc.u_prev = np.array([10.0, 0.0])
+    cmd = mpc(np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
+    assert mpc.diagnostics.status_counts == {"primal_infeasible": 1}
+    assert mpc.diagnostics.fallback == ["safe_stop"]
+    lo, hi = mpc.config.u_bounds
+    assert np.all(cmd >= lo) and np.all(cmd <= hi)
+
+
+def test_unknown_solver_rejected():
+    with pytest.raises(ValueError, match="solver"):
+        MPCConfig(solver="cvxpy")
