@@ -630,7 +630,7 @@ def _discretise_batch(A, B, w, T, method):
 
 
 class BatchedLeaderMPC(BatchedMPC):
-    """Motion MPC (13)/(17) for ``batch`` leaders: error ``q_l - q_r``, input ``[v, w] - [v_r, w_r]``.
+    """Motion MPC (13)/(17) of ``batch`` leaders: error ``q_l - q_r``, input ``[v, w] - u_r``.
 
     Point-mass model linearised at the reference (``include_d=False``, the paper's printed
     matrices): ``A = [[0,0,-v_r sin th_r],[0,0,v_r cos th_r],[0,0,0]]``,
