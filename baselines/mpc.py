@@ -320,18 +320,20 @@ class OSQPBackend:
             )
             self.solvers.append(s)
 
-    def solve(self, H, q, A_vals, A_dense, lo, hi):
-        """Returns ``(x (Q, nvar) or NaN rows, status (Q,), iters, solve_time, wall)``."""
+    def solve(self, H, q, A_vals, A_dense, lo, hi, rows):
+        """Solve QPs ``rows``; returns ``(x (Q, nvar), status, iters, solve_time, wall)``
+        (rows not solved hold NaN / zeros)."""
         Q = self.Q
         # C order: OSQP reads the raw buffer of each row (a strided row gives garbage)
         Px = np.ascontiguousarray(H[:, self._pidx[0], self._pidx[1]][:, self._P_perm])
         q = np.ascontiguousarray(q)
         out = np.full((Q, q.shape[1]), np.nan)
-        status = np.empty(Q, dtype=np.int64)
+        status = np.zeros(Q, dtype=np.int64)
         iters = np.zeros(Q, dtype=np.int64)
         stime = np.zeros(Q)
         wall = np.zeros(Q)
-        for i, s in enumerate(self.solvers):
+        for i in rows:
+            s = self.solvers[i]
             t0 = time.perf_counter()
             try:
                 if A_vals is None:
@@ -371,15 +373,15 @@ class DAQPBackend:
         self.nvar = nvar
         self._lam = [None] * Q
 
-    def solve(self, H, q, A_vals, A_dense, lo, hi):
+    def solve(self, H, q, A_vals, A_dense, lo, hi, rows):
         Q, nv = self.Q, self.nvar
         out = np.full((Q, nv), np.nan)
-        status = np.empty(Q, dtype=np.int64)
+        status = np.zeros(Q, dtype=np.int64)
         iters = np.zeros(Q, dtype=np.int64)
         stime = np.zeros(Q)
         wall = np.zeros(Q)
         gen = self.order[nv:]
-        for i in range(Q):
+        for i in rows:
             t0 = time.perf_counter()
             A = np.ascontiguousarray(A_dense[i][gen])
             bu = np.ascontiguousarray(hi[i][self.order])
@@ -480,6 +482,13 @@ class BatchedMPC:
         A0[self._A_rows, self._A_cols] = self._A_vals0
         self._A_dense0 = A0
 
+    def reset_rows(self, rows) -> None:
+        """Forget plans and inputs of QPs ``rows`` (a new episode of those robots)."""
+        self._plan[rows] = 0.0
+        self._has_plan[rows] = False
+        self._plan_age[rows] = 0
+        self._u_prev[rows] = 0.0
+
     def reset(self) -> None:
         """Forget the previous plans and inputs (solvers stay built; warm starts are kept)."""
         Q, Nc = self.Q, self.config.Nc
@@ -512,12 +521,24 @@ class BatchedMPC:
             self._A_dense = np.broadcast_to(self._A_dense0, (Q,) + self._A_dense0.shape)
 
     def _solve(
-        self, A_T, B_T, w_T, x_err, u_prev_dev, u_lo_dev, u_hi_dev, stop_dev, y_lo=None, y_hi=None
+        self,
+        A_T,
+        B_T,
+        w_T,
+        x_err,
+        u_prev_dev,
+        u_lo_dev,
+        u_hi_dev,
+        stop_dev,
+        y_lo=None,
+        y_hi=None,
+        active=None,
     ) -> np.ndarray:
-        """Solve all Q QPs of one period; returns the deviation commands ``u~(k)`` (Q, 2).
+        """Solve the Q QPs of one period; returns the deviation commands ``u~(k)`` (Q, 2).
 
         Shapes: ``A_T`` (Q, 3, 3), ``B_T`` (Q, 3, 2), ``w_T``/``x_err``/``y_lo``/``y_hi``
-        (Q, 3), the rest (Q, 2).
+        (Q, 3), the rest (Q, 2). ``active`` (Q,) bool selects the QPs solved this call; the
+        others keep their previous command and plan (and record nothing).
         """
         cfg, nz, Nc, Q = self.config, self.nz, self.config.Nc, self.Q
         if not hasattr(self, "_lo"):
@@ -562,33 +583,37 @@ class BatchedMPC:
             self.recorder.append(
                 dict(H=np.array(H), g=np.array(g), A=A_full, l=lo.copy(), u=hi.copy())
             )
-        x, status, iters, stime, wall = self.backend.solve(H, g, A_vals, A_dense, lo, hi)
+        act = np.ones(Q, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        rows = np.flatnonzero(act)
+        x, status, iters, stime, wall = self.backend.solve(H, g, A_vals, A_dense, lo, hi, rows)
         d = self.diagnostics
-        d.status.extend(status.tolist())
-        d.iterations.extend(iters.tolist())
-        d.solve_time.extend(stime.tolist())
-        d.wall_time.extend(wall.tolist())
+        d.status.extend(status[rows].tolist())
+        d.iterations.extend(iters[rows].tolist())
+        d.solve_time.extend(stime[rows].tolist())
+        d.wall_time.extend(wall[rows].tolist())
 
-        ok = ((status == 1) | (status == 2)) & np.all(np.isfinite(x[:, :nz]), axis=1)
+        ok = ((status == 1) | (status == 2)) & np.all(np.isfinite(x[:, :nz]), axis=1) & act
         dU = np.where(ok[:, None], x[:, :nz], 0.0)
         self.last_predictions = (free + (Psi @ dU[..., None])[..., 0]).reshape(Q, cfg.Np, 3)
         self.last_slacks = np.where(ok, x[:, nz], 0.0) if self.soft_outputs else np.zeros(Q)
         # Fallbacks, per QP (see the class docstring).
-        du = np.empty((Q, 2))
+        du = np.zeros((Q, 2))
         self._plan[ok] = dU[ok].reshape(-1, Nc, 2)
         self._has_plan[ok] = True
         self._plan_age[ok] = 0
         du[ok] = self._plan[ok, 0]
-        shift = ~ok & self._has_plan & (self._plan_age + 1 < Nc)
+        shift = act & ~ok & self._has_plan & (self._plan_age + 1 < Nc)
         self._plan_age[shift] += 1
         du[shift] = self._plan[shift, self._plan_age[shift]]
-        stop = ~ok & ~shift
+        stop = act & ~ok & ~shift
         self._has_plan[stop] = False
         du[stop] = stop_dev[stop] - u_prev_dev[stop]
-        d.fallback.extend(np.where(ok, "", np.where(shift, "shifted_plan", "safe_stop")).tolist())
-        return self._project(u_prev_dev, du, u_lo_dev, u_hi_dev)
+        labels = np.where(ok, "", np.where(shift, "shifted_plan", "safe_stop"))
+        d.fallback.extend(labels[rows].tolist())
+        cmd = self._project(u_prev_dev, du, u_lo_dev, u_hi_dev, rows)
+        return np.where(act[:, None], cmd, u_prev_dev)
 
-    def _project(self, u_prev, du, u_lo, u_hi) -> np.ndarray:
+    def _project(self, u_prev, du, u_lo, u_hi, rows) -> np.ndarray:
         """Clip the increment to the rate box, then the command to the input box (15).
 
         If the previous input lies outside the input box by more than one increment, the
@@ -597,7 +622,8 @@ class BatchedMPC:
         du_max = self.config.du_max
         du_c = np.clip(du, -du_max, du_max)
         cmd = np.clip(u_prev + du_c, u_lo, u_hi)
-        self.diagnostics.projections.extend(np.any(np.abs(cmd - (u_prev + du)) > 1e-6, -1).tolist())
+        moved = np.any(np.abs(cmd - (u_prev + du)) > 1e-6, -1)
+        self.diagnostics.projections.extend(moved[rows].tolist())
         return cmd
 
 
@@ -643,8 +669,10 @@ class BatchedLeaderMPC(BatchedMPC):
     def __init__(self, config: MPCConfig | None = None, batch: int = 1) -> None:
         super().__init__(config, batch)
 
-    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0) -> np.ndarray:
-        """Commands ``[v_d, w_d]`` (batch, 2) from poses (batch, 3) and references."""
+    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0, active=None) -> np.ndarray:
+        """Commands ``[v_d, w_d]`` (batch, 2) from poses (batch, 3) and references.
+
+        ``active`` (batch,) bool: re-plan only those leaders (others keep their command)."""
         cfg = self.config
         pose = np.asarray(pose, dtype=float).reshape(self.Q, 3)
         ref_pose = np.asarray(ref_pose, dtype=float).reshape(self.Q, 3)
@@ -655,9 +683,20 @@ class BatchedLeaderMPC(BatchedMPC):
         err[:, 2] = wrap_angle(err[:, 2])
         lo, hi = cfg.u_bounds
         cmd_dev = self._solve(
-            A_T, B_T, w_T, err, self._u_prev - ref_vel, lo - ref_vel, hi - ref_vel, -ref_vel
+            A_T,
+            B_T,
+            w_T,
+            err,
+            self._u_prev - ref_vel,
+            lo - ref_vel,
+            hi - ref_vel,
+            -ref_vel,
+            active=active,
         )
-        self._u_prev = cmd_dev + ref_vel
+        new = cmd_dev + ref_vel
+        self._u_prev = (
+            new if active is None else np.where(np.asarray(active)[:, None], new, self._u_prev)
+        )
         return self._u_prev.copy()
 
 
@@ -727,9 +766,11 @@ class BatchedFollowerMPC(BatchedMPC):
             -1,
         )
 
-    def __call__(self, formation, leader_vel, d: float, leader_ref_vel=None) -> np.ndarray:
+    def __call__(
+        self, formation, leader_vel, d: float, leader_ref_vel=None, active=None
+    ) -> np.ndarray:
         """Commands (batch, n, 2) from formation states (batch, n, 3) and leader velocities
-        (batch, 2)."""
+        (batch, 2); ``active`` (batch,) bool re-plans only those formations."""
         cfg, B, n = self.config, self.batch, self.n
         X = np.asarray(formation, dtype=float).reshape(B, n, 3)
         lv = np.broadcast_to(np.asarray(leader_vel, dtype=float).reshape(B, 1, 2), (B, n, 2))
@@ -755,10 +796,12 @@ class BatchedFollowerMPC(BatchedMPC):
         lo, hi = cfg.u_bounds
         ylo = np.tile(self._y_lo, (B, 1))
         yhi = np.tile(self._y_hi, (B, 1))
+        act = None if active is None else np.repeat(np.asarray(active, dtype=bool), n)
         cmd_dev = self._solve(
-            A_T, B_T, w_T, err, self._u_prev - u_q, lo - u_q, hi - u_q, -u_q, ylo, yhi
+            A_T, B_T, w_T, err, self._u_prev - u_q, lo - u_q, hi - u_q, -u_q, ylo, yhi, act
         )
-        self._u_prev = cmd_dev + u_q
+        new = cmd_dev + u_q
+        self._u_prev = new if act is None else np.where(act[:, None], new, self._u_prev)
         return self._u_prev.reshape(B, n, 2).copy()
 
 

@@ -19,6 +19,8 @@ The MPCs re-plan every ``T`` and hold their command in between (``T / step_dt`` 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from baselines.atsmc import ATSMC, ATSMCConfig
@@ -30,7 +32,7 @@ from wmrf_env.trajectories import ReferenceSample
 
 
 class ReferencePolicy:
-    """MPC (+ ATSMC for torque-mode robots) for every agent of a formation env.
+    """MPC (+ ATSMC for torque-mode robots) for every agent of ``batch`` formation envs.
 
     Parameters
     ----------
@@ -45,6 +47,9 @@ class ReferencePolicy:
     follower_u_ref:
         Linearisation velocities of the follower MPCs; None: rigid-formation velocities from
         the leader's reference velocity (equal to the paper's ``[1.8, 0.2]``, ``[2.2, 0.2]``).
+    batch:
+        Number of envs acted for at once (states of shape ``(batch, S)``); with ``batch=1``
+        an unbatched state ``(S,)`` gives unbatched actions.
     """
 
     def __init__(
@@ -55,21 +60,22 @@ class ReferencePolicy:
         *,
         compensation: bool = True,
         follower_u_ref=None,
+        batch: int = 1,
     ) -> None:
-        import dataclasses
-
         self.cfg = cfg = config
         mpc = dataclasses.replace(mpc or MPCConfig(), T=cfg.T)
         dt = cfg.resolved_step_dt
         atsmc = dataclasses.replace(atsmc or ATSMCConfig(), dt=dt)
         if not compensation:
             atsmc = dataclasses.replace(atsmc, adaptation=False)
+        self.batch = batch
         self.ctrl = ReferenceController(
             cfg.slots if cfg.n_followers else np.zeros((0, 3)),
             cfg.plant,
             mpc,
             atsmc,
             follower_u_ref=follower_u_ref,
+            batch=batch,
         )
         self.n = cfg.n_followers
         self.agents = agent_names(self.n)
@@ -83,58 +89,86 @@ class ReferencePolicy:
         self.fscale = action_scale(cfg, cfg.follower_action)
         self.reset()
 
-    def reset(self) -> None:
-        self.ctrl.reset()
-        R = 1 + self.n
-        self.k = 0
-        self.cmd = np.zeros((R, 2))  # latest MPC commands (physical)
-        self.cmd_prev = np.zeros((R, 2))
-        self.tstate = self.atsmc.initial_state((R,))
-        self.z_d: np.ndarray | None = None
+    def reset(self, envs=None) -> None:
+        """Start new episodes: all envs, or those in ``envs``."""
+        B, R = self.batch, 1 + self.n
+        if envs is None:
+            self.ctrl.reset()
+            self.k = np.zeros(B, dtype=np.int64)
+            self.cmd = np.zeros((B, R, 2))  # latest MPC commands (physical)
+            self.cmd_prev = np.zeros((B, R, 2))
+            self.tstate = self.atsmc.initial_state((B, R))
+            self.z_d = np.full((B, R, 2), np.nan)
+            return
+        envs = np.atleast_1d(np.asarray(envs))
+        self.ctrl.reset_rows(envs)
+        self.k[envs] = 0
+        self.cmd[envs] = 0.0
+        self.cmd_prev[envs] = 0.0
+        self.tstate.E[envs] = 0.0
+        self.tstate.F_hat[envs] = 0.0
+        self.z_d[envs] = np.nan
 
     def _unpack(self, s: np.ndarray):
         n = self.n
-        leader = s[0:6]
-        followers = s[6 : 6 + 6 * n].reshape(n, 6)
+        leader = s[:, 0:6]
+        followers = s[:, 6 : 6 + 6 * n].reshape(len(s), n, 6)
         o = 6 + 6 * n
-        ref = ReferenceSample(s[o : o + 3], s[o + 3 : o + 5], np.zeros(2))
+        ref = ReferenceSample(s[:, o : o + 3], s[:, o + 3 : o + 5], np.zeros((len(s), 2)))
         return leader, followers, ref
 
-    def __call__(self, state: np.ndarray) -> dict[str, np.ndarray]:
-        """Normalised actions (float64, within [-1, 1] up to the saturation noted in infos)."""
-        leader, followers, ref = self._unpack(np.asarray(state, dtype=float))
-        robots = np.concatenate([leader[None], followers])
-        if self.z_d is None:
-            self.z_d = robots[:, [3, 2]].copy()
+    def physical(self, state: np.ndarray) -> np.ndarray:
+        """Physical commands ``(B, 1 + n, 2)``: ``[v, w]`` or ``[u1, u2]`` per robot."""
+        s = np.asarray(state, dtype=float).reshape(self.batch, -1)
+        leader, followers, ref = self._unpack(s)
+        robots = np.concatenate([leader[:, None], followers], axis=1)
+        fresh = np.isnan(self.z_d[:, 0, 0])
+        self.z_d[fresh] = robots[fresh][..., [3, 2]]
         j = self.k % self.decimation
-        if j == 0:
-            self.cmd_prev = self.cmd.copy()
-            vd, fc = self.ctrl.plan(leader[:3], leader[4:6], followers[:, :3], ref)
-            self.cmd = np.concatenate([vd[None], fc])
+        due = j == 0
+        if due.any():
+            self.cmd_prev[due] = self.cmd[due]
+            vd, fc = self.ctrl.plan(
+                leader[:, :3],
+                leader[:, 4:6],
+                followers[..., :3],
+                ref,
+                active=None if due.all() else due,
+            )
+            self.cmd[due] = np.concatenate([vd[:, None], fc], axis=1)[due]
         self.k += 1
         out = self.cmd.copy()
         if self.torque.any():
-            out = np.where(self.torque[:, None], self._torque(robots, j), out)
-        acts = {"leader_0": self.lscale.to_normalized(out[0])}
+            out = np.where(self.torque[None, :, None], self._torque(robots, j), out)
+        return out
+
+    def __call__(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        """Normalised actions per agent (float64; (2,) each, or (B, 2) when batched)."""
+        out = self.physical(state)
+        acts = {"leader_0": self.lscale.to_normalized(out[:, 0])}
         for i in range(self.n):
-            acts[f"follower_{i}"] = self.fscale.to_normalized(out[1 + i])
+            acts[f"follower_{i}"] = self.fscale.to_normalized(out[:, 1 + i])
+        if self.batch == 1 and np.ndim(state) == 1:
+            acts = {k: v[0] for k, v in acts.items()}
         return acts
 
-    def _torque(self, robots: np.ndarray, j: int) -> np.ndarray:
+    def _torque(self, robots: np.ndarray, j: np.ndarray) -> np.ndarray:
         """ATSMC (26) at step ``dt`` on the MPC command ramped over the period (eq. (20))."""
         T, dt = self.cfg.T, self.dt
         slope = (self.cmd - self.cmd_prev) / T
-        tau = j * dt
+        tau = (j * dt)[:, None, None]
         vd = self.cmd_prev + slope * tau
-        z = robots[:, [3, 2]]
-        out, self.tstate = self.atsmc.control(self.tstate, z - self.z_d, robots[:, 4:6] - vd, slope)
+        z = robots[..., [3, 2]]
+        out, self.tstate = self.atsmc.control(
+            self.tstate, z - self.z_d, robots[..., 4:6] - vd, slope
+        )
         self.z_d = self.z_d + vd * dt + 0.5 * slope * dt * dt
         return out.u
 
     def act_flat(self, state: np.ndarray) -> np.ndarray:
         """Actions concatenated in agent order (for ``FormationEnv`` / ``LeaderTrackingEnv``)."""
         a = self(state)
-        return np.concatenate([a[k] for k in self.agents])
+        return np.concatenate([a[k] for k in self.agents], axis=-1)
 
 
 def rollout(env, policy: ReferencePolicy, seed: int | None = None, max_steps: int | None = None):

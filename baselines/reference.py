@@ -193,27 +193,41 @@ class ReferenceController:
         if self.follower_mpc is not None:
             self.follower_mpc.reset()
 
+    def reset_rows(self, envs) -> None:
+        """New episodes for formations ``envs`` of the batch."""
+        envs = np.atleast_1d(np.asarray(envs))
+        self.leader_mpc.reset_rows(envs)
+        if self.follower_mpc is not None:
+            rows = (envs[:, None] * self.n + np.arange(self.n)[None]).reshape(-1)
+            self.follower_mpc.reset_rows(rows)
+
     def plan(
         self,
         leader_pose: np.ndarray,
         leader_vel: np.ndarray,
         follower_poses: np.ndarray,
         ref: ReferenceSample,
+        active: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """One outer step: ``(v_l^d(k), follower commands)`` from the measured poses.
 
         Batched shapes ``(B, 3)``, ``(B, 2)``, ``(B, n, 3)`` give ``(B, 2)``, ``(B, n, 2)``;
-        with ``batch == 1`` unbatched inputs give unbatched outputs.
+        with ``batch == 1`` unbatched inputs give unbatched outputs. ``active`` (B,) bool
+        re-plans only those formations (the others return their previous commands).
         """
         single = np.ndim(leader_pose) == 1
         B, n, d = self.batch, self.n, self.model.d
         lp = np.asarray(leader_pose, dtype=float).reshape(B, 3)
         lv = np.asarray(leader_vel, dtype=float).reshape(B, 2)
-        vd = self.leader_mpc(lp, np.reshape(ref.pose, (B, 3)), np.reshape(ref.vel, (B, 2)), d)
+        vd = self.leader_mpc(
+            lp, np.reshape(ref.pose, (B, 3)), np.reshape(ref.vel, (B, 2)), d, active=active
+        )
         if n:
             fp = np.asarray(follower_poses, dtype=float).reshape(B, n, 3)
             X = poses_to_formation(lp[:, None, :], fp, d)
-            cmds = self.follower_mpc(X, lv, d, leader_ref_vel=np.reshape(ref.vel, (B, 2)))
+            cmds = self.follower_mpc(
+                X, lv, d, leader_ref_vel=np.reshape(ref.vel, (B, 2)), active=active
+            )
         else:
             cmds = np.zeros((B, 0, 2))
         if single:
