@@ -14,10 +14,12 @@ __version__ = "0.1.0"
 gymnasium.register(
     id="wmrf_env/LeaderTracking-v0",
     entry_point="wmrf_env.envs.formation_env:LeaderTrackingEnv",
+    vector_entry_point="wmrf_env.vector:make_leader_vec",
     max_episode_steps=4000,
 )
 gymnasium.register(
     id="wmrf_env/Formation-v0",
     entry_point="wmrf_env.envs.formation_env:FormationEnv",
+    vector_entry_point="wmrf_env.vector:make_formation_vec",
     max_episode_steps=400,
 )

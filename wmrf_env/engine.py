@@ -178,9 +178,10 @@ class FormationEngine:
             new = sample_disturbance(rng, cfg.disturbance_ranges, (m,) + shape[1:])
             cur = getattr(self, attr)
             if full or not isinstance(cur, ScaledDisturbance):
-                if not full:  # first partial reset: draw everything, then overwrite rows
+                if not full:  # first partial reset: a full-shape template, then overwrite rows
+                    template = np.random.default_rng(0)  # not the episode's stream
                     cur = ScaledDisturbance(
-                        sample_disturbance(rng, cfg.disturbance_ranges, shape), np.ones(shape)
+                        sample_disturbance(template, cfg.disturbance_ranges, shape), np.ones(shape)
                     )
                     assign_rows(cur.inner, new, idx)
                     setattr(self, attr, cur)

@@ -102,6 +102,7 @@ class FormationTask:
         self.clipped = np.zeros((batch, 1 + self.n), dtype=bool)
         self.obs_dims = (len(LEADER_OBS), len(FOLLOWER_OBS))
         self.state_dim = 6 + 6 * self.n + 5 + 1
+        self.max_steps = cfg.max_steps  # truncation; a time-limit wrapper may lower it
 
     # -- reset / step ----------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, idx=None) -> None:
@@ -142,8 +143,9 @@ class FormationTask:
                 elif lost[i]:
                     reasons[i] = "formation_lost"
         terminated = np.array([bool(r) for r in reasons])
-        truncated = (self.steps >= self.cfg.max_steps) & ~terminated
+        truncated = (self.steps >= self.max_steps) & ~terminated
         rewards = self.rewards(e, fe, a)
+        self.last_rewards = rewards
         return rewards, terminated, truncated, reasons
 
     # -- observations, state, rewards ------------------------------------------------------
@@ -161,7 +163,7 @@ class FormationTask:
             )
         return r
 
-    def observations(self, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+    def observations(self, rng) -> tuple[np.ndarray, np.ndarray]:
         """``(leader (B, 12), followers (B, n, 12))`` float32; see LEADER_OBS, FOLLOWER_OBS."""
         eng, cfg = self.engine, self.cfg
         der = eng.derived()
@@ -185,8 +187,11 @@ class FormationTask:
             fo[..., 7:10] = eng.slots[None]
             fo[..., 10:12] = self.prev_action[:, 1:]
         if cfg.obs_noise > 0.0 and rng is not None:
-            lo = lo + rng.normal(0.0, cfg.obs_noise, lo.shape)
-            fo = fo + rng.normal(0.0, cfg.obs_noise, fo.shape)
+            # one Generator per env (a list), or one for a single env
+            rngs = rng if isinstance(rng, (list, tuple)) else [rng]
+            for b, g in enumerate(rngs):
+                lo[b] += g.normal(0.0, cfg.obs_noise, lo.shape[1:])
+                fo[b] += g.normal(0.0, cfg.obs_noise, fo.shape[1:])
         lo = np.clip(lo, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
         fo = np.clip(fo, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
         return lo, fo

@@ -1,0 +1,222 @@
+"""Batched vector env: make_vec, sub-env equals single env, autoreset modes, SB3 VecEnvs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wmrf_env  # noqa: F401
+from baselines.policy import ReferencePolicy
+from wmrf_env.envs import FormationEnv, LeaderTrackingEnv
+from wmrf_env.vector import FormationVectorEnv
+
+TORQUE = dict(leader_action="torque", follower_action="torque", follower_dynamics="torque")
+
+
+@pytest.mark.parametrize("env_id", ["wmrf_env/LeaderTracking-v0", "wmrf_env/Formation-v0"])
+def test_make_vec_returns_native_batched_env(env_id):
+    envs = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point")
+    assert isinstance(envs, FormationVectorEnv)
+    obs, infos = envs.reset(seed=0)
+    assert obs.shape == envs.observation_space.shape and obs.dtype == np.float32
+    assert envs.observation_space.contains(obs)
+    obs, r, te, tr, infos = envs.step(envs.action_space.sample())
+    assert r.shape == (3,) and te.dtype == bool and tr.dtype == bool
+    assert infos["tracking_error"].shape == (3, 3)
+
+
+def _single_rollout(cls, seed, actions, kw):
+    env = cls(**kw)
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, r, te, tr, _ = env.step(a)
+        out.append(np.append(obs, r))
+        if te or tr:
+            obs, _ = env.reset()
+            out.append(obs)
+    return out
+
+
+@pytest.mark.parametrize(
+    "view,cls,kw",
+    [
+        (
+            "formation",
+            FormationEnv,
+            dict(
+                preset="realistic",
+                obs_noise=0.02,
+                **TORQUE,
+                trajectory="random_smooth",
+                episode_seconds=0.5,
+            ),
+        ),
+        (
+            "leader",
+            LeaderTrackingEnv,
+            dict(preset="random", param_randomization=0.3, episode_seconds=0.3),
+        ),
+        ("formation", FormationEnv, dict(preset="random", episode_seconds=2.0)),
+    ],
+)
+def test_sub_env_reproduces_single_env_exactly(view, cls, kw):
+    B, steps = 4, 120
+    rng = np.random.default_rng(0)
+    probe = cls(**kw)
+    A = rng.uniform(-0.5, 0.8, (steps, B) + probe.action_space.shape).astype(np.float32)
+    venv = FormationVectorEnv(B, view=view, autoreset_mode="next_step", **kw)
+    obs, _ = venv.reset(seed=10)
+    traces = [[o] for o in obs]
+    pending = np.zeros(B, bool)
+    for k in range(steps):
+        obs, r, te, tr, _ = venv.step(A[k])
+        for i in range(B):
+            if pending[i]:
+                traces[i].append(obs[i])  # next-step autoreset: the first obs of the new episode
+            else:
+                traces[i].append(np.append(obs[i], r[i]))
+        pending = te | tr
+    for i in range(B):
+        acts = [A[k, i] for k in range(steps) if not (k > 0 and _was_reset_step(traces[i], k))]
+        single = _single_rollout(cls, 10 + i, acts, kw)
+        got = traces[i]
+        assert len(single) >= 2
+        n = min(len(single), len(got))
+        for a, b in zip(single[:n], got[:n]):
+            assert np.array_equal(a, b)
+
+
+def _was_reset_step(trace, k):
+    # entries of length obs_dim (no reward appended) after index 0 are reset observations
+    return len(trace[k + 1]) == len(trace[0])
+
+
+def test_vector_env_is_deterministic_and_seeds_differ():
+    def run(seed):
+        v = FormationVectorEnv(5, preset="realistic", inner_dt=1e-2)
+        o, _ = v.reset(seed=seed)
+        outs = [o]
+        a = np.full((5, 6), 0.3, np.float32)
+        for _ in range(60):
+            o, r, *_ = v.step(a)
+            outs.append(o)
+        return np.array(outs)
+
+    a, b, c = run(3), run(3), run(4)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_same_step_autoreset_reports_final_observation():
+    v = FormationVectorEnv(3, autoreset_mode="same_step", episode_seconds=0.3, inner_dt=1e-2)
+    v.reset(seed=0)
+    a = np.zeros((3, 6), np.float32)
+    for _ in range(2):
+        o, r, te, tr, info = v.step(a)
+        assert not (te | tr).any()
+    o, r, te, tr, info = v.step(a)
+    assert tr.all()
+    assert info["_final_obs"].all()
+    # the returned observation is the new episode's first: time fraction back to 0
+    assert np.all(o[:, 11] == 0.0)
+    assert np.all(np.stack(info["final_obs"])[:, 11] == pytest.approx(1.0))
+
+
+def test_next_step_autoreset_ignores_action_and_resets():
+    v = FormationVectorEnv(2, autoreset_mode="next_step", episode_seconds=0.2, inner_dt=1e-2)
+    v.reset(seed=0)
+    a = np.zeros((2, 6), np.float32)
+    v.step(a)
+    o, r, te, tr, _ = v.step(a)
+    assert tr.all()
+    o, r, te, tr, _ = v.step(np.ones((2, 6), np.float32))
+    assert np.all(r == 0.0) and not te.any() and not tr.any()
+    assert np.all(o[:, 11] == 0.0)
+
+
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        (np.zeros((3, 5)), "shape"),
+        (np.full((3, 6), np.nan), "finite"),
+        (np.zeros((3, 6), dtype=bool), "dtype"),
+    ],
+)
+def test_vector_env_bad_actions(bad, match):
+    v = FormationVectorEnv(3, inner_dt=1e-2)
+    v.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        v.step(bad)
+
+
+def test_vector_env_bad_arguments():
+    with pytest.raises(ValueError, match="num_envs"):
+        FormationVectorEnv(0)
+    with pytest.raises(ValueError, match="view"):
+        FormationVectorEnv(2, view="god")
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        FormationVectorEnv(2, autoreset_mode="never")
+    with pytest.raises(ValueError, match="bogus"):
+        FormationVectorEnv(2, bogus=3)
+
+
+def test_batched_reference_policy_matches_single_policies():
+    kw = dict(preset="random", inner_dt=1e-2)
+    B = 3
+    v = FormationVectorEnv(B, **kw)
+    v.reset(seed=5)
+    bp = ReferencePolicy(v.config, batch=B)
+    singles = [ReferencePolicy(v.config) for _ in range(B)]
+    for _ in range(15):
+        s = v.full_state()
+        ab = bp(s)
+        for i in range(B):
+            ai = singles[i](s[i])
+            for k in ai:
+                np.testing.assert_allclose(ab[k][i], ai[k], rtol=0, atol=1e-9)
+        act = np.concatenate([ab[k] for k in bp.agents], axis=1)
+        v.step(act)
+
+
+def test_reference_policy_in_vector_env_keeps_formation():
+    v = FormationVectorEnv(4, preset="random", inner_dt=1e-2)
+    v.reset(seed=1)
+    p = ReferencePolicy(v.config, batch=4)
+    for _ in range(150):
+        o, r, te, tr, info = v.step(p.act_flat(v.full_state()))
+        assert not te.any()
+    assert np.abs(info["formation_error"][..., 0]).max() < 0.1
+    assert np.abs(info["tracking_error"][:, :2]).max() < 0.2
+
+
+def test_sb3_vecenv_and_shared_followers_smoke():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecCheckNan
+
+    from wmrf_env.sb3 import FormationSB3VecEnv, SharedFollowerVecEnv
+
+    venv = VecCheckNan(
+        FormationSB3VecEnv(4, view="leader", episode_seconds=0.5), raise_exception=True
+    )
+    obs = venv.reset()
+    assert obs.shape == (4, 12)
+    seen_terminal = False
+    for _ in range(60):
+        obs, r, done, infos = venv.step(np.zeros((4, 2), np.float32))
+        if done.any():
+            i = int(np.flatnonzero(done)[0])
+            assert infos[i]["terminal_observation"].shape == (12,)
+            assert infos[i]["TimeLimit.truncated"] is True
+            seen_terminal = True
+    assert seen_terminal
+    shared = SharedFollowerVecEnv(3, inner_dt=1e-2)
+    assert shared.num_envs == 6
+    o = shared.reset()
+    assert o.shape == (6, 12)
+    model = PPO("MlpPolicy", shared, n_steps=16, batch_size=48, n_epochs=1, seed=0, verbose=0)
+    model.learn(96)
+    o, r, d, i = shared.step(np.zeros((6, 2), np.float32))
+    assert r.dtype == np.float32 and np.all(np.isfinite(r))

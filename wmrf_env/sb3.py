@@ -1,0 +1,171 @@
+"""Stable-Baselines3 ``VecEnv`` views of the batched formation envs (needs the ``rl`` extra).
+
+* :class:`FormationSB3VecEnv`: the single-agent views (leader or centralized formation) as a
+  native SB3 ``VecEnv`` — no subprocesses, no SuperSuit.
+* :class:`SharedFollowerVecEnv`: parameter-shared training of the followers. Each of the
+  ``num_envs * n_followers`` slots is one follower of one formation; the leader of every
+  formation is driven by the paper's reference policy (batched), optionally with the
+  followers' actions replaced by the reference for a fraction of them.
+
+SB3 autoreset convention: a finished env is reset in the step that finished it; its last
+observation is ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]``
+tells a time-limit end from a termination.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+try:
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+except ImportError as exc:  # pragma: no cover - exercised without the extra
+    raise ImportError("wmrf_env.sb3 needs stable-baselines3: pip install 'wmrf-env[rl]'") from exc
+from gymnasium import spaces
+
+from wmrf_env.envs.core import FOLLOWER_OBS, OBS_LIMIT
+from wmrf_env.vector import FormationVectorEnv
+
+
+class _Plumbing(VecEnv):
+    """The parts of SB3's ``VecEnv`` interface that act on the one underlying batched env."""
+
+    venv: FormationVectorEnv
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self.venv, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        fn = getattr(self.venv, method_name)
+        return [fn(*args, **kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+
+class FormationSB3VecEnv(_Plumbing):
+    """``FormationVectorEnv`` (same-step autoreset) as an SB3 ``VecEnv``.
+
+    Keyword arguments are those of :class:`~wmrf_env.vector.FormationVectorEnv`.
+    """
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
+        kwargs["autoreset_mode"] = "same_step"
+        self.venv = FormationVectorEnv(num_envs, **kwargs)
+        super().__init__(
+            num_envs, self.venv.single_observation_space, self.venv.single_action_space
+        )
+        self._actions: np.ndarray | None = None
+        self._seed: int | None = None
+
+    def reset(self) -> np.ndarray:
+        obs, _ = self.venv.reset(seed=self._seed)
+        self._seed = None
+        return obs
+
+    def seed(self, seed: int | None = None):
+        self._seed = seed
+        return [None if seed is None else seed + i for i in range(self.num_envs)]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        obs, rew, term, trunc, info = self.venv.step(self._actions)
+        infos = _split_infos(info, self.num_envs)
+        for i in np.flatnonzero(term | trunc):
+            infos[i]["terminal_observation"] = info["final_obs"][i]
+            infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+        return obs, rew.astype(np.float32), term | trunc, infos
+
+
+def _split_infos(info: dict[str, Any], n: int) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = [{} for _ in range(n)]
+    for k, v in info.items():
+        if k.startswith("_") or k in ("final_obs", "final_info"):
+            continue
+        mask = info.get("_" + k)
+        for i in range(n):
+            if mask is None or mask[i]:
+                out[i][k] = v[i]
+    return out
+
+
+class SharedFollowerVecEnv(_Plumbing):
+    """Followers of ``num_envs`` formations as ``num_envs * n_followers`` SB3 envs.
+
+    The policy being trained acts for every follower (parameter sharing); each leader is
+    driven by the batched reference policy (its motion MPC; ATSMC inner loop in the env).
+    Observations are the followers' 12 values (see ``FormationParallelEnv``), rewards the
+    followers' own. Keyword arguments go to :class:`~wmrf_env.vector.FormationVectorEnv`.
+    """
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
+        from baselines.policy import ReferencePolicy
+
+        kwargs["autoreset_mode"] = "same_step"
+        kwargs["view"] = "formation"
+        self.venv = FormationVectorEnv(num_envs, **kwargs)
+        self.n = self.venv.config.n_followers
+        if self.n < 1:
+            raise ValueError("SharedFollowerVecEnv needs n_followers >= 1")
+        self.B = num_envs
+        self.leader_policy = ReferencePolicy(self.venv.config, batch=num_envs)
+        obs_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (len(FOLLOWER_OBS),), np.float32)
+        act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        super().__init__(num_envs * self.n, obs_space, act_space)
+        self._actions: np.ndarray | None = None
+        self._seed: int | None = None
+
+    def _follower_obs(self, full_obs: np.ndarray) -> np.ndarray:
+        lead = full_obs.shape[1] - self.n * len(FOLLOWER_OBS)
+        return full_obs[:, lead:].reshape(self.B * self.n, len(FOLLOWER_OBS))
+
+    def reset(self) -> np.ndarray:
+        obs, _ = self.venv.reset(seed=self._seed)
+        self._seed = None
+        self.leader_policy.reset()
+        return self._follower_obs(obs)
+
+    def seed(self, seed: int | None = None):
+        self._seed = seed
+        return [seed for _ in range(self.num_envs)]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        B, n = self.B, self.n
+        leader = self.leader_policy(self.venv.full_state())["leader_0"]
+        acts = np.concatenate([leader, self._actions.reshape(B, 2 * n)], axis=1)
+        obs, _, term, trunc, info = self.venv.step(acts)
+        # per-follower rewards of the task (column 0 is the leader's)
+        r = self.venv.task.last_rewards[:, 1:].reshape(B * n).astype(np.float32)
+        done_env = term | trunc
+        for i in np.flatnonzero(done_env):
+            self.leader_policy.reset(i)
+        fobs = self._follower_obs(obs)
+        dones = np.repeat(done_env, n)
+        infos: list[dict[str, Any]] = [{} for _ in range(B * n)]
+        if done_env.any():
+            final = info["final_obs"]
+            for i in np.flatnonzero(done_env):
+                fo = self._follower_obs(final[i][None])
+                for j in range(n):
+                    infos[i * n + j]["terminal_observation"] = fo[j]
+                    infos[i * n + j]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+        return fobs, r, dones, infos
