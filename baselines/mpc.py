@@ -118,6 +118,9 @@ class MPCConfig:
     # QP backend: "daqp" (dense dual active set, exact; measured 5-20x faster per QP here, see
     # docs/fast-reference.md) or "osqp" (sparse ADMM, the paper's choice).
     solver: str = "daqp"
+    # Return the unconstrained minimiser without calling the solver when it satisfies every
+    # constraint (it is then the exact optimum of the convex QP). False: always call it.
+    unconstrained_shortcut: bool = True
 
     def __post_init__(self) -> None:
         check_positive("T", self.T)
@@ -185,6 +188,14 @@ class Condenser:
         k = j - 1 - i
         self._mask = (k >= 0).astype(float)[:, :, None, None, None]
         self._k = np.clip(k, 0, None)
+        # Gather map: Psi[3j + r, 2i + c] = M[j-1-i, r, c] (flat index into M of one QP,
+        # laid out (k, r, c)), or the trailing zero for i >= j.
+        jj, rr, ii, cc = np.meshgrid(
+            np.arange(Np), np.arange(nx), np.arange(Nc), np.arange(nu), indexing="ij"
+        )
+        kk = jj - ii
+        flat = (kk * nx + rr) * nu + cc
+        self._gather = np.where(kk >= 0, flat, Np * nx * nu).reshape(-1)
         # Ibar: block lower-triangular ones, 2Nc x 2Nc.
         self.Ibar = np.kron(np.tril(np.ones((Nc, Nc))), np.eye(nu))
 
@@ -209,8 +220,9 @@ class Condenser:
             P = P @ Abar
         Lam = CA[1:].transpose(1, 0, 2, 3).reshape(Q, Np * nx, n)
         M = CA[:Np] @ Bbar[None]  # (Np, Q, nx, nu): Cbar Abar^k Bbar
-        blocks = M[self._k] * self._mask  # (Np, Nc, Q, nx, nu)
-        Psi = blocks.transpose(2, 0, 3, 1, 4).reshape(Q, Np * nx, Nc * nu)
+        Mf = np.zeros((Q, Np * nx * nu + 1))
+        Mf[:, :-1] = M.transpose(1, 0, 2, 3).reshape(Q, -1)
+        Psi = Mf[:, self._gather].reshape(Q, Np * nx, Nc * nu)
         G = (CA[:Np] @ wbar[None, :, :, None])[..., 0]  # (Np, Q, nx)
         Gam = np.cumsum(G, axis=0).transpose(1, 0, 2).reshape(Q, Np * nx)
         return Lam, Psi, Gam
@@ -371,7 +383,6 @@ class DAQPBackend:
         self.order = np.array(simple + general)  # DAQP row order -> our rows
         self.n_general = len(general)
         self.nvar = nvar
-        self._lam = [None] * Q
 
     def solve(self, H, q, A_vals, A_dense, lo, hi, rows):
         Q, nv = self.Q, self.nvar
@@ -381,24 +392,23 @@ class DAQPBackend:
         stime = np.zeros(Q)
         wall = np.zeros(Q)
         gen = self.order[nv:]
-        for i in rows:
+        # DAQP's row order for all solved QPs at once (each QP's block C-contiguous)
+        A_all = np.ascontiguousarray(A_dense[rows][:, gen])
+        bu_all = np.ascontiguousarray(hi[rows][:, self.order])
+        bl_all = np.ascontiguousarray(lo[rows][:, self.order])
+        H_all = np.ascontiguousarray(H[rows])
+        q_all = np.ascontiguousarray(q[rows])
+        solve, it = self.daqp.solve, self.cfg.max_iter
+        for r, i in enumerate(rows):
             t0 = time.perf_counter()
-            A = np.ascontiguousarray(A_dense[i][gen])
-            bu = np.ascontiguousarray(hi[i][self.order])
-            bl = np.ascontiguousarray(lo[i][self.order])
             try:
-                x, _, flag, info = self.daqp.solve(
-                    np.ascontiguousarray(H[i]),
-                    np.ascontiguousarray(q[i]),
-                    A,
-                    bu,
-                    bl,
-                    iter_limit=self.cfg.max_iter,
+                x, _, flag, info = solve(
+                    H_all[r], q_all[r], A_all[r], bu_all[r], bl_all[r], iter_limit=it
                 )
                 status[i] = DAQP_STATUS.get(int(flag), 11)
                 out[i] = x
                 iters[i] = int(info["iterations"])
-                stime[i] = float(info["solve_time"])
+                stime[i] = float(info["setup_time"]) + float(info["solve_time"])
             except Exception:
                 status[i] = STATUS_EXCEPTION
             wall[i] = time.perf_counter() - t0
@@ -426,6 +436,11 @@ class BatchedMPC:
         self.nvar = nz + (1 if self.soft_outputs else 0)
         self.condense = Condenser(Np, Nc)
         self._Qbar = np.kron(np.eye(Np), np.asarray(cfg.Q))
+        Qm = np.asarray(cfg.Q)
+        # diagonal Q (the usual case): Qbar Psi is a row scaling
+        self._qdiag = (
+            np.tile(np.diag(Qm), Np) if np.count_nonzero(Qm - np.diag(np.diag(Qm))) == 0 else None
+        )
         self._Rbar = np.kron(np.eye(Nc), np.asarray(cfg.R))
         self.diagnostics = MPCDiagnostics()
         #: set to a list to record every QP as dicts of H, g, A, l, u (for backend tests)
@@ -546,46 +561,78 @@ class BatchedMPC:
         Lam, Psi, Gam = self.condense(A_T, B_T, w_T)
         xbar = np.concatenate([x_err, u_prev_dev], axis=-1)
         free = (Lam @ xbar[..., None])[..., 0] + Gam  # Y_ref = 0: the references are zero errors
-        QPsi = self._Qbar @ Psi
-        PsiT = Psi.transpose(0, 2, 1)
+        QPsi = self._Qbar @ Psi if self._qdiag is None else self._qdiag[:, None] * Psi
+        PsiT = np.ascontiguousarray(Psi.transpose(0, 2, 1))
         Hz = 2.0 * (PsiT @ QPsi + self._Rbar)
         gz = 2.0 * (QPsi.transpose(0, 2, 1) @ free[..., None])[..., 0]
         lo, hi = self._lo, self._hi
         lo[:, nz : 2 * nz] = np.tile(u_lo_dev - u_prev_dev, Nc)
         hi[:, nz : 2 * nz] = np.tile(u_hi_dev - u_prev_dev, Nc)
-        A_vals = None
-        A_dense = self._A_dense
+        ny, r0 = 3 * cfg.Np, 2 * nz
         if self.soft_outputs:
             H, g = self._H, self._g
             H[:, :nz, :nz] = Hz
             g[:, :nz] = gz
-            ny = 3 * cfg.Np
-            r0 = 2 * nz
             lo[:, r0 : r0 + ny] = np.tile(y_lo, cfg.Np) - free
             hi[:, r0 + ny : r0 + 2 * ny] = np.tile(y_hi, cfg.Np) - free
-            psi_vals = Psi[:, self._psi_idx[0], self._psi_idx[1]]
-            A_vals = self._A_vals
-            npsi = psi_vals.shape[1]
-            o1, o2 = self._psi_off
-            A_vals[:, o1 : o1 + npsi] = psi_vals
-            A_vals[:, o2 : o2 + npsi] = psi_vals
-            if cfg.solver == "daqp":
-                A_dense[:, r0 : r0 + ny, :nz] = Psi
-                A_dense[:, r0 + ny : r0 + 2 * ny, :nz] = Psi
         else:
             H, g = Hz, gz
-        if self.recorder is not None:
-            A_full = np.array(A_dense)
+        act = np.ones(Q, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        rows = np.flatnonzero(act)
+        nv = self.nvar
+        x = np.full((Q, nv), np.nan)
+        status = np.zeros(Q, dtype=np.int64)
+        iters = np.zeros(Q, dtype=np.int64)
+        stime = np.zeros(Q)
+        wall = np.zeros(Q)
+        to_solver = rows
+        if cfg.unconstrained_shortcut and len(rows):
+            # The unconstrained minimiser (eps = 0) is the QP's optimum wherever it satisfies
+            # every constraint (convex QP): checked row block by row block, no solver call.
+            t0 = time.perf_counter()
+            xu = np.linalg.solve(Hz[rows], -gz[rows][..., None])[..., 0]
+            cum = xu @ self.condense.Ibar.T
+            tol = 1e-9
+            feas = np.all(np.abs(xu) <= hi[rows, :nz] + tol, axis=1)
+            feas &= np.all((cum >= lo[rows, nz:r0] - tol) & (cum <= hi[rows, nz:r0] + tol), 1)
             if self.soft_outputs:
-                r0, ny = 2 * nz, 3 * cfg.Np
+                pred = (Psi[rows] @ xu[..., None])[..., 0]
+                feas &= np.all(pred >= lo[rows, r0 : r0 + ny] - tol, axis=1)
+                feas &= np.all(pred <= hi[rows, r0 + ny : r0 + 2 * ny] + tol, axis=1)
+            if feas.any():
+                done = rows[feas]
+                x[done, :nz] = xu[feas]
+                if self.soft_outputs:
+                    x[done, nz] = 0.0
+                status[done] = 1
+                share = (time.perf_counter() - t0) / len(rows)
+                wall[done] = stime[done] = share
+            to_solver = rows[~feas]
+        if len(to_solver):
+            A_vals = None
+            A_dense = self._A_dense
+            if self.soft_outputs and cfg.solver == "osqp":
+                psi_vals = Psi[:, self._psi_idx[0], self._psi_idx[1]]
+                A_vals = self._A_vals
+                npsi = psi_vals.shape[1]
+                o1, o2 = self._psi_off
+                A_vals[:, o1 : o1 + npsi] = psi_vals
+                A_vals[:, o2 : o2 + npsi] = psi_vals
+            elif self.soft_outputs:
+                A_dense[to_solver, r0 : r0 + ny, :nz] = Psi[to_solver]
+                A_dense[to_solver, r0 + ny : r0 + 2 * ny, :nz] = Psi[to_solver]
+            xs, st, it, sti, wa = self.backend.solve(H, g, A_vals, A_dense, lo, hi, to_solver)
+            x[to_solver], status[to_solver] = xs[to_solver], st[to_solver]
+            iters[to_solver], stime[to_solver] = it[to_solver], sti[to_solver]
+            wall[to_solver] = wa[to_solver]
+        if self.recorder is not None:
+            A_full = np.array(np.broadcast_to(self._A_dense0, (Q,) + self._A_dense0.shape))
+            if self.soft_outputs:
                 A_full[:, r0 : r0 + ny, :nz] = Psi
                 A_full[:, r0 + ny : r0 + 2 * ny, :nz] = Psi
             self.recorder.append(
                 dict(H=np.array(H), g=np.array(g), A=A_full, l=lo.copy(), u=hi.copy())
             )
-        act = np.ones(Q, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        rows = np.flatnonzero(act)
-        x, status, iters, stime, wall = self.backend.solve(H, g, A_vals, A_dense, lo, hi, rows)
         d = self.diagnostics
         d.status.extend(status[rows].tolist())
         d.iterations.extend(iters[rows].tolist())

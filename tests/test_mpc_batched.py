@@ -151,7 +151,7 @@ def test_closed_loop_same_with_either_backend():
 
 
 def test_daqp_max_iter_and_infeasible_are_handled():
-    mpc = LeaderMPC(MPCConfig(solver="daqp", max_iter=1))
+    mpc = LeaderMPC(MPCConfig(solver="daqp", max_iter=1, unconstrained_shortcut=False))
     cmd = mpc(np.array([30.0, -10.0, 2.0]), np.zeros(3), np.array([2.0, 0.2]))
     assert mpc.diagnostics.status_counts in ({"max_iter_reached": 1}, {"solved": 1})
     assert np.all(np.isfinite(cmd))
@@ -162,6 +162,19 @@ def test_daqp_max_iter_and_infeasible_are_handled():
     assert mpc.diagnostics.fallback == ["safe_stop"]
     lo, hi = mpc.config.u_bounds
     assert np.all(cmd >= lo) and np.all(cmd <= hi)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_unconstrained_shortcut_equals_solver(solver, recorded_qps):
+    """The shortcut returns the solver's solution (to 1e-6) on recorded closed-loop QPs."""
+    cfgs = [MPCConfig(solver=solver, unconstrained_shortcut=s) for s in (True, False)]
+    runs = []
+    for cfg in cfgs:
+        runs.append(simulate(paper_scenario(True, duration=6.0, mpc=cfg)))
+    a, b = runs
+    tol = 5e-4 if solver == "osqp" else 1e-6  # OSQP solves to eps 1e-6
+    np.testing.assert_allclose(a.vd, b.vd, atol=tol)
+    np.testing.assert_allclose(a.follower_cmd, b.follower_cmd, atol=tol)
 
 
 def test_unknown_solver_rejected():

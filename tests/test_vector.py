@@ -212,10 +212,13 @@ def test_sb3_vecenv_and_shared_followers_smoke():
             assert infos[i]["TimeLimit.truncated"] is True
             seen_terminal = True
     assert seen_terminal
-    shared = SharedFollowerVecEnv(3, inner_dt=1e-2)
+    shared = SharedFollowerVecEnv(3, inner_dt=1e-2, episode_seconds=0.5)
     assert shared.num_envs == 6
     o = shared.reset()
     assert o.shape == (6, 12)
+    for _ in range(5):
+        o, r, d, infos = shared.step(np.zeros((6, 2), np.float32))
+    assert d.all() and infos[5]["terminal_observation"].shape == (12,)
     model = PPO("MlpPolicy", shared, n_steps=16, batch_size=48, n_epochs=1, seed=0, verbose=0)
     model.learn(96)
     o, r, d, i = shared.step(np.zeros((6, 2), np.float32))

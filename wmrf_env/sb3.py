@@ -133,7 +133,7 @@ class SharedFollowerVecEnv(_Plumbing):
 
     def _follower_obs(self, full_obs: np.ndarray) -> np.ndarray:
         lead = full_obs.shape[1] - self.n * len(FOLLOWER_OBS)
-        return full_obs[:, lead:].reshape(self.B * self.n, len(FOLLOWER_OBS))
+        return full_obs[:, lead:].reshape(-1, len(FOLLOWER_OBS))
 
     def reset(self) -> np.ndarray:
         obs, _ = self.venv.reset(seed=self._seed)
