@@ -119,8 +119,10 @@ class MPCConfig:
     # docs/fast-reference.md) or "osqp" (sparse ADMM, the paper's choice).
     solver: str = "daqp"
     # Return the unconstrained minimiser without calling the solver when it satisfies every
-    # constraint (it is then the exact optimum of the convex QP). False: always call it.
-    unconstrained_shortcut: bool = True
+    # constraint (it is then the exact optimum of the convex QP): "on", "off", or "auto" (on
+    # for OSQP; for DAQP only when a call solves >= 8 QPs, below which DAQP is cheaper than
+    # numpy's per-call overhead; measured in docs/fast-reference.md).
+    unconstrained_shortcut: str = "auto"
 
     def __post_init__(self) -> None:
         check_positive("T", self.T)
@@ -146,6 +148,11 @@ class MPCConfig:
         check_int("max_iter", self.max_iter, 1)
         check_nonnegative("time_limit", self.time_limit)
         check_int("scaling", self.scaling, 0, 100)
+        if self.unconstrained_shortcut not in ("auto", "on", "off"):
+            raise ValueError(
+                "unconstrained_shortcut must be 'auto', 'on' or 'off', "
+                f"got {self.unconstrained_shortcut!r}"
+            )
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
 
@@ -586,7 +593,12 @@ class BatchedMPC:
         stime = np.zeros(Q)
         wall = np.zeros(Q)
         to_solver = rows
-        if cfg.unconstrained_shortcut and len(rows):
+        sc = cfg.unconstrained_shortcut
+        if sc == "auto":
+            use_shortcut = cfg.solver == "osqp" or len(rows) >= 8
+        else:
+            use_shortcut = sc == "on"
+        if use_shortcut and len(rows):
             # The unconstrained minimiser (eps = 0) is the QP's optimum wherever it satisfies
             # every constraint (convex QP): checked row block by row block, no solver call.
             t0 = time.perf_counter()

@@ -211,7 +211,7 @@ class _FakeResult:
 @pytest.mark.parametrize("status", sorted(k for k in STATUS_NAMES if k > 0))
 @pytest.mark.parametrize("kind", ["leader", "follower"])
 def test_every_osqp_status_gives_finite_in_bounds_command(status, kind):
-    cfg = MPCConfig(solver="osqp", unconstrained_shortcut=False)
+    cfg = MPCConfig(solver="osqp", unconstrained_shortcut="off")
     mpc = LeaderMPC(cfg) if kind == "leader" else FollowerMPC(np.array([1, np.pi / 2, 0]), cfg)
     args = (
         (np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
@@ -251,7 +251,7 @@ def test_every_osqp_status_gives_finite_in_bounds_command(status, kind):
 
 
 def test_max_iter_one_is_handled():
-    mpc = LeaderMPC(MPCConfig(max_iter=1, solver="osqp", unconstrained_shortcut=False))
+    mpc = LeaderMPC(MPCConfig(max_iter=1, solver="osqp", unconstrained_shortcut="off"))
     cmd = mpc(np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
     assert mpc.diagnostics.status == [7]
     assert mpc.diagnostics.fallback == ["safe_stop"]
@@ -276,7 +276,7 @@ def test_contradictory_bounds_primal_infeasible_is_handled():
 
 
 def test_solver_exception_is_handled():
-    mpc = LeaderMPC(MPCConfig(solver="osqp", unconstrained_shortcut=False))
+    mpc = LeaderMPC(MPCConfig(solver="osqp", unconstrained_shortcut="off"))
 
     def boom(**kw):
         raise ValueError("simulated OSQP data error")

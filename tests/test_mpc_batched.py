@@ -151,7 +151,7 @@ def test_closed_loop_same_with_either_backend():
 
 
 def test_daqp_max_iter_and_infeasible_are_handled():
-    mpc = LeaderMPC(MPCConfig(solver="daqp", max_iter=1, unconstrained_shortcut=False))
+    mpc = LeaderMPC(MPCConfig(solver="daqp", max_iter=1, unconstrained_shortcut="off"))
     cmd = mpc(np.array([30.0, -10.0, 2.0]), np.zeros(3), np.array([2.0, 0.2]))
     assert mpc.diagnostics.status_counts in ({"max_iter_reached": 1}, {"solved": 1})
     assert np.all(np.isfinite(cmd))
@@ -165,9 +165,9 @@ def test_daqp_max_iter_and_infeasible_are_handled():
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_unconstrained_shortcut_equals_solver(solver, recorded_qps):
+def test_unconstrained_shortcut_equals_solver(solver):
     """The shortcut returns the solver's solution (to 1e-6) on recorded closed-loop QPs."""
-    cfgs = [MPCConfig(solver=solver, unconstrained_shortcut=s) for s in (True, False)]
+    cfgs = [MPCConfig(solver=solver, unconstrained_shortcut=s) for s in ("on", "off")]
     runs = []
     for cfg in cfgs:
         runs.append(simulate(paper_scenario(True, duration=6.0, mpc=cfg)))
@@ -180,3 +180,5 @@ def test_unconstrained_shortcut_equals_solver(solver, recorded_qps):
 def test_unknown_solver_rejected():
     with pytest.raises(ValueError, match="solver"):
         MPCConfig(solver="cvxpy")
+    with pytest.raises(ValueError, match="unconstrained_shortcut"):
+        MPCConfig(unconstrained_shortcut=True)
