@@ -67,7 +67,7 @@ def main() -> None:
             f"| {dd['iterations_mean']:.1f} | {dd['iterations_max']} |"
         )
     by = {}
-    for label, wall, dur, name, dd in rows:
+    for label, wall, _dur, _name, dd in rows:
         by.setdefault(label, [wall, 0.0])[1] += dd["wall_time_mean_s"] * dd["n_solves"]
     print(
         "\n| backend | closed loop (s) | of which MPC solves (s) | rest: inner loop, condensing, "
