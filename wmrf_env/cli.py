@@ -106,6 +106,35 @@ def cmd_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from training.config import load_config
+
+    try:
+        cfg = load_config(args.config, args.set)
+    except ValueError as exc:
+        print(f"wmrf train: {exc}", file=sys.stderr)
+        return 2
+    try:
+        from training.train import train
+
+        summary = train(cfg, resume=args.resume)
+    except (ValueError, ImportError) as exc:
+        print(f"wmrf train: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from training.report import evaluate_cli
+
+    try:
+        return evaluate_cli(args)
+    except (ValueError, ImportError) as exc:
+        print(f"wmrf eval: {exc}", file=sys.stderr)
+        return 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wmrf", description="wmrf-env command line")
     sub = p.add_subparsers(dest="command", required=True)
@@ -119,6 +148,36 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated sensitivity variants (default: all); 'paper' always runs",
     )
     pp.set_defaults(func=cmd_paper)
+    pt = sub.add_parser("train", help="train a residual (or pure) RL policy for the leader")
+    pt.add_argument("--config", default=None, help="JSON training config (training.config)")
+    pt.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field (JSON value; dotted keys for nested fields)",
+    )
+    pt.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from out_dir/checkpoint (losing at most one interval)",
+    )
+    pt.set_defaults(func=cmd_train)
+    pe = sub.add_parser("eval", help="evaluate trained runs against the reference")
+    pe.add_argument("--runs", nargs="*", default=[], help="residual training run folders")
+    pe.add_argument("--pure", nargs="*", default=[], help="pure-RL training run folders")
+    pe.add_argument("--seeds", default="2000:2030", help="held-out seeds, e.g. 2000:2030")
+    pe.add_argument("--seconds", type=float, default=40.0, help="episode length (s)")
+    pe.add_argument(
+        "--retune",
+        action="store_true",
+        help="add the reference retuned on the validation seeds (grid)",
+    )
+    pe.add_argument(
+        "--config", default=None, help="training config for env/residual setup when no run is given"
+    )
+    pe.add_argument("--out", default="results/eval", help="output folder")
+    pe.set_defaults(func=cmd_eval)
     return p
 
 

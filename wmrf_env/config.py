@@ -248,4 +248,13 @@ def make_config(preset: str | None = None, **kwargs: Any) -> FormationConfig:
             raise ValueError(f"preset must be one of {tuple(PRESETS)} or None, got {preset!r}")
         base = dict(PRESETS[preset])
     base.update(kwargs)
+    # nested configs may come as mappings (JSON files, command lines)
+    nested = {
+        "disturbance_ranges": DisturbanceRanges,
+        "velocity_loop": ATSMCConfig,
+        "plant": RobotParams,
+    }
+    for key, cls in nested.items():
+        if isinstance(base.get(key), dict):
+            base[key] = from_mapping(cls, base[key], where=key)
     return FormationConfig.from_kwargs(**base)

@@ -169,3 +169,39 @@ class SharedFollowerVecEnv(_Plumbing):
                     infos[i * n + j]["terminal_observation"] = fo[j]
                     infos[i * n + j]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
         return fobs, r, dones, infos
+
+
+class ResidualSB3VecEnv(_Plumbing):
+    """A :class:`~wmrf_env.residual.ResidualVectorEnv` as an SB3 ``VecEnv``: the agent's
+    actions are residuals on top of the batched reference policy."""
+
+    def __init__(self, residual_venv) -> None:
+        self.rvenv = residual_venv
+        self.venv = residual_venv.venv
+        super().__init__(
+            residual_venv.num_envs,
+            residual_venv.single_observation_space,
+            residual_venv.single_action_space,
+        )
+        self._actions: np.ndarray | None = None
+        self._seed: int | None = None
+
+    def reset(self) -> np.ndarray:
+        obs, _ = self.rvenv.reset(seed=self._seed)
+        self._seed = None
+        return obs
+
+    def seed(self, seed: int | None = None):
+        self._seed = seed
+        return [None if seed is None else seed + i for i in range(self.num_envs)]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        obs, rew, term, trunc, info = self.rvenv.step(self._actions)
+        infos = _split_infos(info, self.num_envs)
+        for i in np.flatnonzero(term | trunc):
+            infos[i]["terminal_observation"] = info["final_obs"][i]
+            infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+        return obs, rew.astype(np.float32), term | trunc, infos

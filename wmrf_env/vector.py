@@ -145,7 +145,8 @@ class FormationVectorEnv(VectorEnv):
         self._started = True
         return self._obs(), self._infos()
 
-    def step(self, actions):
+    def step(self, actions, *, leader_torque_offset=None):
+        """Vector step; ``leader_torque_offset`` (B, 2) N is added to every leader's torque."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(actions)
@@ -161,7 +162,14 @@ class FormationVectorEnv(VectorEnv):
         resetting = self._needs_reset.copy()
         if self.autoreset == "next_step" and resetting.any():
             a = np.where(resetting[:, None], 0.0, a)
-        r, term, trunc, reasons = self.task.step(a.reshape(B, R, 2))
+        off = None
+        if leader_torque_offset is not None:
+            off = np.asarray(leader_torque_offset, dtype=float).reshape(B, 2)
+            if not np.all(np.isfinite(off)):
+                raise ValueError("leader_torque_offset must be finite")
+            if resetting.any() and self.autoreset == "next_step":
+                off = np.where(resetting[:, None], 0.0, off)
+        r, term, trunc, reasons = self.task.step(a.reshape(B, R, 2), off)
         rewards = r.sum(axis=1)
         if self.autoreset == "next_step":
             if resetting.any():

@@ -36,6 +36,13 @@ def _resolve_config(config: FormationConfig | None, preset: str | None, override
     return make_config(preset, **overrides)
 
 
+def _offset(value, batch: int) -> np.ndarray:
+    off = np.asarray(value, dtype=float).reshape(batch, 2)
+    if not np.all(np.isfinite(off)):
+        raise ValueError(f"leader_torque_offset must be finite, got {off.tolist()}")
+    return off
+
+
 class _Renderer:
     """Path, trails, slots and robots of env 0 of a task, as an RGB array."""
 
@@ -246,7 +253,9 @@ class FormationParallelEnv(ParallelEnv):
             self.render()
         return self._obs(), self.task.infos()[0]
 
-    def step(self, actions: dict[str, Any]):
+    def step(self, actions: dict[str, Any], *, leader_torque_offset=None):
+        """PettingZoo step. ``leader_torque_offset`` ([u1, u2] in N, optional) is added to the
+        leader's torque inside the step (used by the torque-level residual wrappers)."""
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         missing = [a for a in self.agents if a not in actions]
@@ -257,7 +266,8 @@ class FormationParallelEnv(ParallelEnv):
                 f"missing {missing}, unknown {extra}"
             )
         arr = np.stack([check_action(a, actions[a], (2,)) for a in self.agents])[None]
-        r, term, trunc, reasons = self.task.step(arr)
+        off = None if leader_torque_offset is None else _offset(leader_torque_offset, 1)
+        r, term, trunc, reasons = self.task.step(arr, off)
         self._renderer.record()
         obs = self._obs()
         infos = self.task.infos(reasons)[0]
@@ -309,9 +319,12 @@ class _GymBase(gym.Env):
             self.render()
         return self._observation(), self._info(None)
 
-    def step(self, action):
+    def step(self, action, *, leader_torque_offset=None):
+        """Gymnasium step. ``leader_torque_offset`` ([u1, u2] in N, optional) is added to the
+        leader's torque inside the step (used by the torque-level residual wrappers)."""
         a = check_action("the agent", action, self.action_space.shape)
-        r, term, trunc, reasons = self.task.step(a.reshape(1, -1, 2))
+        off = None if leader_torque_offset is None else _offset(leader_torque_offset, 1)
+        r, term, trunc, reasons = self.task.step(a.reshape(1, -1, 2), off)
         self._renderer.record()
         if self.render_mode == "human":
             self.render()

@@ -1,0 +1,225 @@
+"""Residual wrappers (identity at zero, saturation) and the training/eval workflow."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wmrf_env  # noqa: F401
+from baselines.policy import ReferencePolicy
+from wmrf_env import formation_v0
+from wmrf_env.residual import ResidualConfig, ResidualEnv, ResidualParallelEnv, ResidualVectorEnv
+from wmrf_env.vector import FormationVectorEnv
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(preset="random"),  # leader torque mode: residual added to the ATSMC torque
+        dict(preset="random", leader_action="velocity", inner_dt=1e-2),  # torque offset
+    ],
+)
+def test_zero_residual_is_the_reference_gym(kw):
+    e1 = gym.make("wmrf_env/LeaderTracking-v0", **kw).unwrapped
+    e2 = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v0", **kw).unwrapped, ResidualConfig())
+    o1, _ = e1.reset(seed=3)
+    o2, _ = e2.reset(seed=3)
+    p = ReferencePolicy(e1.config)
+    assert np.array_equal(o1, o2[:12])
+    for _ in range(150):
+        o1, r1, t1, tr1, _ = e1.step(p.act_flat(e1.full_state()))
+        o2, r2, t2, tr2, info = e2.step(np.zeros(2))
+        assert np.array_equal(o1, o2[:12]) and r1 == r2 and t1 == t2
+    np.testing.assert_array_equal(info["residual"], 0.0)
+
+
+def test_zero_residual_is_the_reference_pettingzoo():
+    kw = dict(preset="paper", inner_dt=1e-2)
+    e1 = formation_v0.parallel_env(**kw)
+    e2 = ResidualParallelEnv(formation_v0.parallel_env(**kw), ResidualConfig(alpha=[0.4, 0, 0]))
+    e1.reset(seed=0)
+    e2.reset(seed=0)
+    p = ReferencePolicy(e1.config)
+    for _ in range(60):
+        o1, *_ = e1.step(p(e1.full_state()))
+        o2, *_ = e2.step({a: np.zeros(2) for a in e2.possible_agents})
+        for a in o1:
+            assert np.array_equal(o1[a], o2[a][:12])
+
+
+def test_zero_residual_is_the_reference_vector():
+    kw = dict(preset="random", view="leader")
+    v1 = FormationVectorEnv(3, autoreset_mode="same_step", **kw)
+    v2 = ResidualVectorEnv(3, ResidualConfig(alpha=0.7), **kw)
+    o1, _ = v1.reset(seed=1)
+    o2, _ = v2.reset(seed=1)
+    p = ReferencePolicy(v1.config, batch=3)
+    for _ in range(120):
+        o1, r1, *_ = v1.step(p.act_flat(v1.full_state()))
+        o2, r2, *_ = v2.step(np.zeros((3, 2)))
+        assert np.array_equal(o1, o2[:, :12]) and np.array_equal(r1, r2)
+
+
+def test_residual_saturates_after_the_sum_and_reports_it():
+    env = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v0").unwrapped, ResidualConfig(alpha=1.0))
+    env.reset(seed=0)
+    ref = env.core.a_ref[0, 0].copy()
+    _, _, _, _, info = env.step(np.array([1.0, -1.0]))
+    raw = ref + np.array([1.0, -1.0])
+    np.testing.assert_allclose(info["clipped"][0], np.abs(raw - np.clip(raw, -1, 1)))
+    np.testing.assert_allclose(info["reference_action"][0], ref)
+    applied = info["applied_input"] / np.asarray(env.unwrapped.config.u_max)
+    np.testing.assert_allclose(applied, np.clip(raw, -1, 1), atol=1e-12)
+
+
+def test_alpha_schedule_ramps_linearly():
+    env = ResidualEnv(
+        gym.make("wmrf_env/LeaderTracking-v0").unwrapped,
+        ResidualConfig(alpha=0.8, alpha_warmup_steps=4),
+    )
+    env.reset(seed=0)
+    scales = []
+    for _ in range(6):
+        scales.append(float(env.core.scale()[0]))
+        env.step(np.zeros(2))
+    np.testing.assert_allclose(scales, [0.0, 0.2, 0.4, 0.6, 0.8, 0.8])
+
+
+@pytest.mark.parametrize(
+    "kw,field",
+    [
+        (dict(alpha=-0.1), "alpha"),
+        (dict(level="jerk"), "level"),
+        (dict(alpha_warmup_steps=-1), "alpha_warmup_steps"),
+    ],
+)
+def test_bad_residual_config(kw, field):
+    with pytest.raises(ValueError, match=field):
+        ResidualConfig(**kw)
+
+
+def test_bad_training_configs_fail_before_training(tmp_path):
+    from training.config import load_config
+
+    with pytest.raises(ValueError, match="bogus"):
+        load_config(None, ["bogus=1"])
+    with pytest.raises(ValueError, match="total_steps"):
+        load_config(None, ["total_steps=0"])
+    with pytest.raises(ValueError, match="alpha"):
+        load_config(None, ['residual={"alpha": -1}'])
+    with pytest.raises(ValueError, match="param_randomization"):
+        load_config(None, ['env={"param_randomization": 5}'])
+    with pytest.raises(ValueError, match="not found"):
+        load_config(str(tmp_path / "missing.json"))
+    from training.train import train
+
+    cfg = load_config(None, [f'out_dir="{tmp_path / "nothing"}"'])
+    pytest.importorskip("stable_baselines3")
+    with pytest.raises(ValueError, match="resume"):
+        train(cfg, resume=True)
+
+
+def _tiny(tmp_path, algo, extra=()):
+    from training.config import load_config
+
+    sets = [
+        f"algo={json.dumps(algo)}",
+        f'out_dir="{tmp_path}"',
+        "total_steps=600",
+        "num_envs=2",
+        "checkpoint_every=200",
+        "eval_every=300",
+        "eval_seconds=1.0",
+        "progress_bar=false",
+        'env={"episode_seconds": 2.0}',
+        "val_seeds=[7, 8]",
+    ]
+    if algo == "ppo":
+        sets.append('algo_kwargs={"n_steps": 100, "batch_size": 100, "n_epochs": 1}')
+    else:
+        sets.append('algo_kwargs={"learning_starts": 100, "batch_size": 64, "buffer_size": 5000}')
+    return load_config(None, sets + list(extra))
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_train_save_load_resume_eval_smoke(tmp_path, algo):
+    pytest.importorskip("stable_baselines3")
+    from training.report import evaluate
+    from training.train import load_controller, train
+
+    cfg = _tiny(tmp_path, algo)
+    s1 = train(cfg, log=lambda *a: None)
+    assert s1["num_timesteps"] >= 600
+    assert (tmp_path / "checkpoint" / "model.zip").is_file()
+    assert (tmp_path / "checkpoint" / "vecnormalize.pkl").is_file()
+    if algo == "sac":
+        assert (tmp_path / "checkpoint" / "replay_buffer.pkl").is_file()
+    cfg2 = _tiny(tmp_path, algo, ["total_steps=1000"])
+    s2 = train(cfg2, resume=True, log=lambda *a: None)
+    assert s2["num_timesteps"] >= 1000
+    ctrl = load_controller(tmp_path)
+    res = evaluate(cfg2, [ctrl], [11, 12], 1.0)
+    assert set(res["controllers"]) == {"reference", "reference_no_compensation", ctrl.name}
+    for e in res["controllers"].values():
+        assert np.isfinite(e["effort"]["mean"])
+    from wmrf_env.cli import main
+
+    out = tmp_path / "eval"
+    rc = main(
+        ["eval", "--runs", str(tmp_path), "--seeds", "11:13", "--seconds", "1", "--out", str(out)]
+    )
+    assert rc == 0
+    saved = json.loads((out / "eval.json").read_text())
+    assert saved["seeds"] == [11, 12] and (out / "eval.md").is_file()
+    assert main(["eval", "--runs", str(tmp_path), "--seeds", "7:9", "--out", str(out)]) == 2
+
+
+def test_training_killed_then_resumed_reaches_target(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "run"
+    args = [
+        sys.executable,
+        "-m",
+        "wmrf_env.cli",
+        "train",
+        "--set",
+        f'out_dir="{out}"',
+        "--set",
+        "total_steps=6000",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "checkpoint_every=500",
+        "--set",
+        "eval_every=100000",
+        "--set",
+        "progress_bar=false",
+        "--set",
+        'env={"episode_seconds": 2.0}',
+        "--set",
+        'algo_kwargs={"n_steps": 100, "batch_size": 100, "n_epochs": 1}',
+    ]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    state = out / "checkpoint" / "state.json"
+    t0 = time.time()
+    while not state.is_file() and time.time() - t0 < 120:
+        time.sleep(0.2)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert state.is_file()
+    done_before = json.loads(state.read_text())["num_timesteps"]
+    assert done_before < 6000
+    env = dict(os.environ)
+    r = subprocess.run(args + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["num_timesteps"] >= 6000

@@ -1,0 +1,131 @@
+"""Training configuration: a dataclass with a docstring per field, from JSON and ``--set``."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from wmrf_env._validation import check_int, check_positive, from_mapping
+
+ALGOS = ("ppo", "sac", "td3")
+MODES = ("residual", "pure")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run of the leader (``LeaderTracking`` view of the batched env)."""
+
+    algo: str = "ppo"
+    """SB3 algorithm: "ppo", "sac" or "td3"."""
+    mode: str = "residual"
+    """"residual": learn a correction on top of the reference policy; "pure": no reference."""
+    env: dict = field(default_factory=dict)
+    """FormationConfig fields of the training env (e.g. {"preset": "random"})."""
+    residual: dict = field(default_factory=dict)
+    """ResidualConfig fields (alpha, level, reference mpc/atsmc overrides, ...)."""
+    total_steps: int = 200_000
+    """Environment steps to train for (over all parallel envs)."""
+    num_envs: int = 16
+    """Parallel envs in the batched training env."""
+    seed: int = 0
+    """Seed of the algorithm and of the training envs (env i gets seed*1000 + i)."""
+    out_dir: str = "results/train/run"
+    """Folder for checkpoints, TensorBoard logs, evaluations and the final model."""
+    checkpoint_every: int = 50_000
+    """Steps between checkpoints (model, normalisation statistics, replay buffer)."""
+    eval_every: int = 50_000
+    """Steps between evaluations on the validation seeds (best model kept)."""
+    val_seeds: tuple = (900_000, 900_001, 900_002, 900_003, 900_004)
+    """Validation disturbance seeds (never used for training or the final test)."""
+    eval_seconds: float = 20.0
+    """Episode length of the validation episodes (s)."""
+    learning_rate: float = 3e-4
+    """Optimizer learning rate."""
+    net_arch: tuple = (64, 64)
+    """Hidden layers of policy and value networks."""
+    algo_kwargs: dict = field(default_factory=dict)
+    """Extra keyword arguments of the SB3 algorithm (n_steps, batch_size, gamma, ...)."""
+    normalize_obs: bool = True
+    """Running observation (and reward) normalisation (VecNormalize), saved with every
+    checkpoint; evaluation uses the observation statistics."""
+    progress_bar: bool = True
+    """Show SB3's progress bar."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 keeps runs independent on a 2-core machine)."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        check_int("total_steps", self.total_steps, 1)
+        check_int("num_envs", self.num_envs, 1, 4096)
+        check_int("seed", self.seed, 0)
+        check_int("checkpoint_every", self.checkpoint_every, 1)
+        check_int("eval_every", self.eval_every, 1)
+        check_int("torch_threads", self.torch_threads, 1, 64)
+        check_positive("learning_rate", self.learning_rate)
+        check_positive("eval_seconds", self.eval_seconds)
+        if not self.val_seeds:
+            raise ValueError("val_seeds must not be empty")
+        object.__setattr__(self, "val_seeds", tuple(int(s) for s in self.val_seeds))
+        object.__setattr__(self, "net_arch", tuple(int(s) for s in self.net_arch))
+        if any(s < 1 for s in self.net_arch):
+            raise ValueError(f"net_arch sizes must be >= 1, got {self.net_arch!r}")
+        for name in ("env", "residual", "algo_kwargs"):
+            if not isinstance(getattr(self, name), dict):
+                raise ValueError(f"{name} must be a mapping, got {getattr(self, name)!r}")
+        # the nested configs are validated here, before anything runs
+        from wmrf_env.residual import ResidualConfig
+
+        self.env_config()
+        from_mapping(ResidualConfig, self.residual, where="residual")
+
+    def env_config(self):
+        from wmrf_env.config import make_config
+
+        kw = dict(self.env)
+        preset = kw.pop("preset", "random")
+        kw.setdefault("leader_action", "torque")
+        kw.setdefault("n_followers", 0)
+        return make_config(preset, **kw)
+
+    def residual_config(self):
+        from wmrf_env.residual import ResidualConfig
+
+        return from_mapping(ResidualConfig, self.residual, where="residual")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def load_config(path: str | None, overrides: list[str] | None = None) -> TrainConfig:
+    """A config from a JSON file (optional) with ``key=value`` overrides (JSON values;
+    dotted keys set nested fields, e.g. ``residual.alpha=0.5``)."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ValueError(f"config file not found: {path}")
+        data = json.loads(p.read_text())
+        if not isinstance(data, dict):
+            raise ValueError(f"config file must hold a JSON object, got {type(data).__name__}")
+    for item in overrides or []:
+        if "=" not in item:
+            raise ValueError(f"override must be key=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        parts = key.split(".")
+        d = data
+        for k in parts[:-1]:
+            d = d.setdefault(k, {})
+            if not isinstance(d, dict):
+                raise ValueError(f"override {key!r}: {k!r} is not a mapping")
+        d[parts[-1]] = value
+    return from_mapping(TrainConfig, data, where="training config")

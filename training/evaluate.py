@@ -1,0 +1,110 @@
+"""Episode evaluation of controllers on held-out disturbance seeds, with bootstrap CIs.
+
+Controllers are evaluated on the leader-tracking view of the batched env, one env per seed,
+deterministic actions, for ``seconds`` of simulated time. Per episode:
+
+* ``rmse``: ``sqrt(mean_t(e_x^2 + e_y^2))`` of the leader's position error (m) over
+  ``t >= skip_seconds`` (5 s: after the initial transient, as the paper's claims);
+* ``effort``: ``mean_t(u1^2 + u2^2)`` of the applied generalised inputs (N^2);
+* ``saturated``: some applied input reached 99.9 % of the actuator limit ``u_max``;
+* ``failed``: the episode terminated (diverged) before ``seconds``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from wmrf_env.residual import ResidualConfig, ResidualVectorEnv
+
+
+@dataclass
+class Controller:
+    """What acts: the reference (``model=None``) or a trained model with its residual setup."""
+
+    name: str
+    residual: ResidualConfig
+    model: Any = None  # an SB3 model, or None for the reference alone
+    obs_rms: Any = None  # VecNormalize running mean/var of the observations, if used
+    mode: str = "residual"  # "residual" or "pure"
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.model is None:
+            return np.zeros((obs.shape[0], 2))
+        if self.obs_rms is not None:
+            obs = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10, 10)
+        a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
+        return np.asarray(a, dtype=float)
+
+
+def run_episodes(
+    ctrl: Controller, env_config, seeds, seconds: float, skip_seconds: float = 5.0
+) -> dict[str, np.ndarray]:
+    """One episode per seed, batched; returns per-episode metric arrays."""
+    cfg = dataclasses.replace(env_config, episode_seconds=float(seconds))
+    B = len(seeds)
+    if ctrl.mode == "pure":
+        # the reference is not in the loop: alpha = 1 on the raw action, reference ignored
+        from wmrf_env.vector import FormationVectorEnv
+
+        venv = FormationVectorEnv(B, view="leader", autoreset_mode="same_step", config=cfg)
+        obs, _ = venv.reset(seed=list(seeds))
+        step = lambda a: venv.step(a)
+    else:
+        rv = ResidualVectorEnv(B, ctrl.residual, view="leader", config=cfg)
+        obs, _ = rv.reset(seed=list(seeds))
+        step = rv.step
+    u_max = np.asarray(cfg.u_max)
+    alive = np.ones(B, dtype=bool)
+    se = np.zeros(B)
+    eff = np.zeros(B)
+    n = np.zeros(B)
+    sat = np.zeros(B, dtype=bool)
+    failed = np.zeros(B, dtype=bool)
+    skip = int(round(min(skip_seconds, 0.5 * seconds) / cfg.resolved_step_dt))
+    for k in range(cfg.max_steps):
+        obs, _, term, trunc, info = step(ctrl.act(obs))
+        e = info["tracking_error"]
+        u = info["applied_input"]
+        if "final_info" in info:
+            for i in np.flatnonzero(info["_final_info"]):
+                fi = info["final_info"][i]
+                e[i], u[i] = fi["tracking_error"], fi["applied_input"]
+        counted = alive & (k >= skip)
+        se += counted * (e[:, 0] ** 2 + e[:, 1] ** 2)
+        eff += counted * np.sum(u**2, axis=1)
+        sat |= alive & np.any(np.abs(u) >= 0.999 * u_max, axis=1)
+        n += counted
+        failed |= alive & term
+        alive &= ~(term | trunc)
+        if not alive.any():
+            break
+    return {
+        "rmse": np.sqrt(se / np.maximum(n, 1)),
+        "effort": eff / np.maximum(n, 1),
+        "saturated": sat,
+        "failed": failed,
+    }
+
+
+def bootstrap_ci(x: np.ndarray, n_boot: int = 10_000, seed: int = 0) -> tuple[float, float]:
+    """95 % percentile bootstrap CI of the mean."""
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return (float("nan"), float("nan"))
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, x.size, (n_boot, x.size))
+    m = x[idx].mean(axis=1)
+    return float(np.percentile(m, 2.5)), float(np.percentile(m, 97.5))
+
+
+def summarize(x: np.ndarray) -> dict[str, Any]:
+    lo, hi = bootstrap_ci(x)
+    return {
+        "mean": float(np.mean(x)) if len(x) else float("nan"),
+        "ci95": [lo, hi],
+        "n": int(len(x)),
+    }

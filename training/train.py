@@ -1,0 +1,226 @@
+"""``wmrf train``: SB3 training of the leader, residual on the reference or pure RL.
+
+Checkpoints are written atomically (temporary file, then rename): ``checkpoint/model.zip``,
+``checkpoint/vecnormalize.pkl``, ``checkpoint/replay_buffer.pkl`` (off-policy algorithms) and
+``checkpoint/state.json`` last, naming the step count. ``--resume`` continues from there, so
+a killed run loses at most one checkpoint interval. The best model on the validation seeds
+is ``best/``; the final one ``final/``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.config import TrainConfig
+from training.evaluate import Controller, run_episodes
+
+
+def _require_sb3():
+    try:
+        import stable_baselines3  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError as exc:
+        raise ImportError("training needs the rl extra: pip install 'wmrf-env[rl]'") from exc
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _save_model(model, folder: Path, venv, with_buffer: bool) -> None:
+    import io
+
+    buf = io.BytesIO()
+    model.save(buf)
+    _atomic_bytes(folder / "model.zip", buf.getvalue())
+    if venv is not None and hasattr(venv, "obs_rms"):
+        _atomic_bytes(folder / "vecnormalize.pkl", pickle.dumps(venv.obs_rms))
+    if with_buffer and getattr(model, "replay_buffer", None) is not None:
+        _atomic_bytes(folder / "replay_buffer.pkl", pickle.dumps(model.replay_buffer))
+
+
+def make_train_env(cfg: TrainConfig):
+    from stable_baselines3.common.vec_env import VecCheckNan, VecNormalize
+
+    from wmrf_env.residual import ResidualVectorEnv
+    from wmrf_env.sb3 import FormationSB3VecEnv
+
+    env_cfg = cfg.env_config()
+    if cfg.mode == "residual":
+        venv = ResidualVectorEnv(
+            cfg.num_envs, cfg.residual_config(), view="leader", config=env_cfg
+        ).as_sb3()
+    else:
+        venv = FormationSB3VecEnv(cfg.num_envs, view="leader", config=env_cfg)
+    venv.seed(cfg.seed * 1000)
+    venv = VecCheckNan(venv, raise_exception=True, warn_once=False)
+    if cfg.normalize_obs:
+        # rewards are -dt * (squared errors): scaled to unit variance for the critic
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0)
+    return venv
+
+
+def _build_model(cfg: TrainConfig, venv, out: Path):
+    from stable_baselines3 import PPO, SAC, TD3
+
+    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[cfg.algo]
+    kwargs: dict[str, Any] = dict(
+        learning_rate=cfg.learning_rate,
+        seed=cfg.seed,
+        verbose=0,
+        device="cpu",
+        tensorboard_log=str(out / "tb"),
+        policy_kwargs=dict(net_arch=list(cfg.net_arch)),
+    )
+    kwargs.update(cfg.algo_kwargs)
+    return cls("MlpPolicy", venv, **kwargs)
+
+
+def validate(model, venv, cfg: TrainConfig) -> float:
+    """Mean leader RMSE over the validation seeds (deterministic actions)."""
+    obs_rms = venv.obs_rms if hasattr(venv, "obs_rms") else None
+    ctrl = Controller("current", cfg.residual_config(), model, obs_rms, cfg.mode)
+    res = run_episodes(ctrl, cfg.env_config(), cfg.val_seeds, cfg.eval_seconds)
+    return float(np.mean(res["rmse"]))
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, log=print) -> dict[str, Any]:
+    """Train (or resume) a run; returns a summary dict (also in ``out_dir/summary.json``)."""
+    _require_sb3()
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(cfg.torch_threads)
+    out = Path(cfg.out_dir)
+    ckpt = out / "checkpoint"
+    state_file = ckpt / "state.json"
+    if resume and not state_file.is_file():
+        raise ValueError(f"--resume: no checkpoint in {ckpt} (missing {state_file.name})")
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_bytes(out / "config.json", json.dumps(cfg.to_dict(), indent=2).encode())
+    venv = make_train_env(cfg)
+    history: list[dict] = []
+    best = float("inf")
+    if resume:
+        from stable_baselines3 import PPO, SAC, TD3
+
+        cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[cfg.algo]
+        st = json.loads(state_file.read_text())
+        if hasattr(venv, "obs_rms") and (ckpt / "vecnormalize.pkl").is_file():
+            venv.obs_rms = pickle.loads((ckpt / "vecnormalize.pkl").read_bytes())
+        model = cls.load(ckpt / "model.zip", env=venv, device="cpu")
+        if (ckpt / "replay_buffer.pkl").is_file() and hasattr(model, "replay_buffer"):
+            model.replay_buffer = pickle.loads((ckpt / "replay_buffer.pkl").read_bytes())
+        history, best = st.get("history", []), st.get("best", float("inf"))
+        log(f"resuming {out} at step {model.num_timesteps}")
+    else:
+        model = _build_model(cfg, venv, out)
+
+    off_policy = cfg.algo in ("sac", "td3")
+
+    class Periodic(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.next_ckpt = (
+                model.num_timesteps // cfg.checkpoint_every + 1
+            ) * cfg.checkpoint_every
+            self.next_eval = (model.num_timesteps // cfg.eval_every + 1) * cfg.eval_every
+
+        def _on_step(self) -> bool:
+            nonlocal best
+            t = self.model.num_timesteps
+            if t >= self.next_eval:
+                self.next_eval += cfg.eval_every
+                score = validate(self.model, venv, cfg)
+                history.append({"step": int(t), "val_rmse": score})
+                self.logger.record("eval/val_rmse", score)
+                if score < best:
+                    best = score
+                    _save_model(self.model, out / "best", venv, False)
+            if t >= self.next_ckpt:
+                self.next_ckpt += cfg.checkpoint_every
+                _save_model(self.model, ckpt, venv, off_policy)
+                _atomic_bytes(
+                    state_file,
+                    json.dumps(
+                        {"num_timesteps": int(t), "history": history, "best": best}
+                    ).encode(),
+                )
+            return True
+
+    remaining = cfg.total_steps - model.num_timesteps
+    t0 = time.perf_counter()
+    if remaining > 0:
+        model.learn(
+            remaining,
+            callback=Periodic(),
+            reset_num_timesteps=not resume,
+            progress_bar=cfg.progress_bar,
+            tb_log_name="run",
+        )
+    wall = time.perf_counter() - t0
+    _save_model(model, out / "final", venv, False)
+    final_score = validate(model, venv, cfg)
+    if final_score < best:
+        best = final_score
+        _save_model(model, out / "best", venv, False)
+    history.append({"step": int(model.num_timesteps), "val_rmse": final_score})
+    summary = {
+        "num_timesteps": int(model.num_timesteps),
+        "wall_time_s": wall,
+        "steps_per_s": (remaining / wall) if remaining > 0 and wall > 0 else None,
+        "best_val_rmse": best,
+        "history": history,
+    }
+    _atomic_bytes(out / "summary.json", json.dumps(summary, indent=2).encode())
+    _save_model(model, ckpt, venv, off_policy)
+    _atomic_bytes(
+        state_file,
+        json.dumps(
+            {"num_timesteps": int(model.num_timesteps), "history": history, "best": best}
+        ).encode(),
+    )
+    venv.close()
+    return summary
+
+
+def load_controller(run_dir: str | Path, which: str = "best") -> Controller:
+    """A trained run as a :class:`Controller` (model + normalisation + its residual setup)."""
+    _require_sb3()
+    from stable_baselines3 import PPO, SAC, TD3
+
+    run = Path(run_dir)
+    cfg_path = run / "config.json"
+    if not cfg_path.is_file():
+        raise ValueError(f"not a training run (no config.json): {run}")
+    from wmrf_env._validation import from_mapping
+
+    cfg = from_mapping(TrainConfig, json.loads(cfg_path.read_text()), where="training config")
+    folder = run / which
+    if not (folder / "model.zip").is_file():
+        raise ValueError(f"no model in {folder}")
+    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[cfg.algo]
+    model = cls.load(folder / "model.zip", device="cpu")
+    rms = None
+    if (folder / "vecnormalize.pkl").is_file():
+        rms = pickle.loads((folder / "vecnormalize.pkl").read_bytes())
+    return Controller(f"{cfg.mode}:{run.name}", cfg.residual_config(), model, rms, cfg.mode)

@@ -1,0 +1,297 @@
+"""Residual RL on top of the paper's reference policy.
+
+Executed action = reference action + ``alpha * residual``, saturated after the sum. Two levels:
+
+* ``level="torque"`` (default): the residual acts on the torque. For a robot in torque mode
+  it is added to the reference's (normalised) ATSMC torque action and the sum is clipped to
+  [-1, 1]; for the leader in velocity mode (the env's inner ATSMC loop) it becomes a torque
+  offset ``alpha * residual * u_max`` (N) added to the ATSMC output inside the step and
+  clipped by the env's actuator limit ``u_max``.
+* ``level="velocity"``: the residual is added to the MPC's (normalised) velocity command.
+
+``alpha`` is per agent (a float applies to all) and can ramp up linearly over
+``alpha_warmup_steps`` env steps. ``observe_reference`` appends the reference's normalised
+actions to the observation. ``info`` carries ``reference_action``, ``residual`` and
+``clipped`` (the amount removed by saturation). A zero residual reproduces the reference
+policy exactly (tested).
+
+Wrappers: :class:`ResidualEnv` (Gymnasium ``LeaderTrackingEnv`` / ``FormationEnv``),
+:class:`ResidualParallelEnv` (PettingZoo), :class:`ResidualVectorEnv` (the batched env, with
+:meth:`ResidualVectorEnv.as_sb3` for Stable-Baselines3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from wmrf_env._validation import check_int, check_nonnegative
+from wmrf_env.vector import FormationVectorEnv
+
+LEVELS = ("torque", "velocity")
+
+
+@dataclass(frozen=True)
+class ResidualConfig:
+    """How the residual is combined with the reference policy."""
+
+    alpha: Any = 0.3  # float, or one per agent (leader first)
+    level: str = "torque"  # "torque" or "velocity"
+    alpha_warmup_steps: int = 0  # linear ramp of alpha from 0 over this many env steps
+    observe_reference: bool = True  # append the reference's normalised actions to obs
+    compensation: bool = True  # the reference's adaptive law on (False: "without")
+    mpc: dict = field(default_factory=dict)  # MPCConfig overrides of the reference
+    atsmc: dict = field(default_factory=dict)  # ATSMCConfig overrides of the reference
+
+    def __post_init__(self) -> None:
+        a = np.atleast_1d(np.asarray(self.alpha, dtype=float))
+        if a.ndim != 1 or not np.all(np.isfinite(a)) or np.any(a < 0):
+            raise ValueError(f"alpha must be >= 0 (a float or one per agent), got {self.alpha!r}")
+        if self.level not in LEVELS:
+            raise ValueError(f"level must be one of {LEVELS}, got {self.level!r}")
+        check_int("alpha_warmup_steps", self.alpha_warmup_steps, 0)
+        check_nonnegative("alpha[0]", float(a[0]))
+
+
+class _ResidualCore:
+    """Reference policy + combination rule for B envs of one formation config."""
+
+    def __init__(self, env_config, residual: ResidualConfig, batch: int) -> None:
+        from baselines.atsmc import ATSMCConfig
+        from baselines.mpc import MPCConfig
+        from baselines.policy import ReferencePolicy
+
+        cfg = env_config
+        self.cfg, self.res, self.B = cfg, residual, batch
+        self.R = 1 + cfg.n_followers
+        a = np.atleast_1d(np.asarray(residual.alpha, dtype=float))
+        if a.size == 1:
+            a = np.full(self.R, a[0])
+        if a.size != self.R:
+            raise ValueError(f"alpha must have 1 or {self.R} entries, got {a.size}")
+        self.alpha = a
+        modes = [cfg.leader_action] + [cfg.follower_action] * cfg.n_followers
+        if residual.level == "velocity" and any(m != "velocity" for m in modes):
+            raise ValueError("level='velocity' needs every robot in velocity mode")
+        if residual.level == "torque":
+            for i, m in enumerate(modes[1:]):
+                if m == "velocity" and a[1 + i] > 0:
+                    raise ValueError(
+                        "level='torque' on a velocity-mode follower is not supported; set its "
+                        "alpha to 0 or use follower_action='torque'"
+                    )
+        self.offset_leader = residual.level == "torque" and modes[0] == "velocity"
+        self.policy = ReferencePolicy(
+            cfg,
+            MPCConfig(**residual.mpc),
+            ATSMCConfig(**residual.atsmc),
+            compensation=residual.compensation,
+            batch=batch,
+        )
+        self.u_max = np.asarray(cfg.u_max)
+        self.steps = 0
+        self.a_ref = np.zeros((batch, self.R, 2))
+
+    def scale(self) -> np.ndarray:
+        w = self.res.alpha_warmup_steps
+        f = 1.0 if w == 0 else min(1.0, self.steps / w)
+        return f * self.alpha
+
+    def reference(self, state: np.ndarray) -> np.ndarray:
+        """Compute (and cache) the reference's normalised actions (B, R, 2) for ``state``."""
+        acts = self.policy(np.asarray(state, dtype=float).reshape(self.B, -1))
+        self.a_ref = np.stack([acts[k] for k in self.policy.agents], axis=1)
+        return self.a_ref
+
+    def combine(self, residual: np.ndarray):
+        """``(executed actions (B, R, 2), leader torque offset (B, 2) or None, info)``."""
+        r = np.asarray(residual, dtype=float).reshape(self.B, self.R, 2)
+        if not np.all(np.isfinite(r)):
+            raise ValueError("residual actions must be finite")
+        al = self.scale()[None, :, None]
+        self.steps += 1
+        if self.offset_leader:
+            exec_a = self.a_ref + al * r
+            exec_a[:, 0] = self.a_ref[:, 0]
+            offset = al[:, 0] * r[:, 0] * self.u_max
+            raw = exec_a
+            out = np.clip(exec_a, -1.0, 1.0)
+            clipped = np.abs(raw - out)
+            clipped[:, 0] = 0.0  # the env reports the torque saturation itself
+        else:
+            offset = None
+            raw = self.a_ref + al * r
+            out = np.clip(raw, -1.0, 1.0)
+            clipped = np.abs(raw - out)
+        info = {"reference_action": self.a_ref.copy(), "residual": r.copy(), "clipped": clipped}
+        return out, offset, info
+
+
+class ResidualEnv(gym.Wrapper):
+    """Residual wrapper for ``LeaderTrackingEnv`` / ``FormationEnv`` (Gymnasium).
+
+    The agent's action (same space as the env's) is the residual. Observations gain the
+    reference's normalised actions when ``observe_reference``.
+    """
+
+    def __init__(self, env: gym.Env, residual: ResidualConfig | None = None) -> None:
+        super().__init__(env)
+        self.res = residual or ResidualConfig()
+        base = env.unwrapped
+        self.core = _ResidualCore(base.config, self.res, 1)
+        n_ref = 2 * self.core.R if self.res.observe_reference else 0
+        low = np.concatenate([env.observation_space.low, -np.ones(n_ref, np.float32)])
+        high = np.concatenate([env.observation_space.high, np.ones(n_ref, np.float32)])
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = env.action_space
+
+    def _aug(self, obs):
+        if not self.res.observe_reference:
+            return obs
+        ref = np.clip(self.core.a_ref.reshape(-1), -1, 1).astype(np.float32)
+        return np.concatenate([obs, ref])
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.core.policy.reset()
+        self.core.reference(self.env.unwrapped.full_state())
+        return self._aug(obs), info
+
+    def step(self, action):
+        out, offset, rinfo = self.core.combine(action)
+        obs, r, term, trunc, info = self.env.unwrapped.step(
+            out.reshape(-1), leader_torque_offset=offset
+        )
+        info = dict(info, **{k: v[0] for k, v in rinfo.items()})
+        if not (term or trunc):
+            self.core.reference(self.env.unwrapped.full_state())
+        return self._aug(obs), r, term, trunc, info
+
+
+class ResidualParallelEnv:
+    """Residual wrapper for the PettingZoo ``FormationParallelEnv``: each agent's action is
+    its residual."""
+
+    def __init__(self, env, residual: ResidualConfig | None = None) -> None:
+        self.env = env
+        self.res = residual or ResidualConfig()
+        self.core = _ResidualCore(env.config, self.res, 1)
+        self.possible_agents = env.possible_agents
+        self.metadata = env.metadata
+        k = 2 * self.core.R if self.res.observe_reference else 0
+        self._obs_spaces = {}
+        for a in self.possible_agents:
+            sp = env.observation_space(a)
+            low = np.concatenate([sp.low, -np.ones(k, np.float32)])
+            high = np.concatenate([sp.high, np.ones(k, np.float32)])
+            self._obs_spaces[a] = spaces.Box(low, high, dtype=np.float32)
+
+    @property
+    def agents(self):
+        return self.env.agents
+
+    @property
+    def unwrapped(self):
+        return self.env
+
+    def observation_space(self, agent):
+        return self._obs_spaces[agent]
+
+    def action_space(self, agent):
+        return self.env.action_space(agent)
+
+    def _aug(self, obs):
+        if not self.res.observe_reference:
+            return obs
+        ref = np.clip(self.core.a_ref.reshape(-1), -1, 1).astype(np.float32)
+        return {a: np.concatenate([o, ref]) for a, o in obs.items()}
+
+    def reset(self, seed=None, options=None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self.core.policy.reset()
+        self.core.reference(self.env.full_state())
+        return self._aug(obs), infos
+
+    def step(self, actions):
+        res = np.stack([np.asarray(actions[a], dtype=float) for a in self.possible_agents])
+        out, offset, rinfo = self.core.combine(res)
+        acts = {a: out[0, i] for i, a in enumerate(self.possible_agents)}
+        obs, rew, term, trunc, infos = self.env.step(acts, leader_torque_offset=offset)
+        for i, a in enumerate(self.possible_agents):
+            infos[a] = dict(infos[a], **{k: v[0, i] for k, v in rinfo.items()})
+        if self.env.agents:
+            self.core.reference(self.env.full_state())
+        return self._aug(obs), rew, term, trunc, infos
+
+    def state(self):
+        return self.env.state()
+
+    def full_state(self):
+        return self.env.full_state()
+
+
+class ResidualVectorEnv:
+    """Residual wrapper around B batched envs (same-step autoreset), for training.
+
+    ``step(residuals (B, A))`` returns ``(obs, rewards, terminated, truncated, infos)`` like
+    ``FormationVectorEnv``; :meth:`as_sb3` gives an SB3 ``VecEnv``.
+    """
+
+    def __init__(
+        self, num_envs: int, residual: ResidualConfig | None = None, **env_kwargs: Any
+    ) -> None:
+        env_kwargs["autoreset_mode"] = "same_step"
+        self.venv = FormationVectorEnv(num_envs, **env_kwargs)
+        self.res = residual or ResidualConfig()
+        self.core = _ResidualCore(self.venv.config, self.res, num_envs)
+        self.num_envs = num_envs
+        k = 2 * self.core.R if self.res.observe_reference else 0
+        sp = self.venv.single_observation_space
+        self.single_observation_space = spaces.Box(
+            np.concatenate([sp.low, -np.ones(k, np.float32)]),
+            np.concatenate([sp.high, np.ones(k, np.float32)]),
+            dtype=np.float32,
+        )
+        self.single_action_space = self.venv.single_action_space
+
+    def _aug(self, obs):
+        if not self.res.observe_reference:
+            return obs
+        ref = np.clip(self.core.a_ref.reshape(self.num_envs, -1), -1, 1).astype(np.float32)
+        return np.concatenate([obs, ref], axis=1)
+
+    def reset(self, seed=None):
+        obs, info = self.venv.reset(seed=seed)
+        self.core.policy.reset()
+        self.core.reference(self.venv.full_state())
+        return self._aug(obs), info
+
+    def step(self, residuals):
+        out, offset, rinfo = self.core.combine(residuals)
+        obs, r, term, trunc, info = self.venv.step(
+            out.reshape(self.num_envs, -1), leader_torque_offset=offset
+        )
+        done = term | trunc
+        if done.any():
+            self.core.policy.reset(np.flatnonzero(done))
+            if self.res.observe_reference:
+                fo = info["final_obs"]
+                for i in np.flatnonzero(done):
+                    fo[i] = np.concatenate(
+                        [fo[i], np.clip(self.core.a_ref[i].reshape(-1), -1, 1).astype(np.float32)]
+                    )
+        self.core.reference(self.venv.full_state())
+        info.update(rinfo)
+        return self._aug(obs), r, term, trunc, info
+
+    def as_sb3(self):
+        from wmrf_env.sb3 import ResidualSB3VecEnv
+
+        return ResidualSB3VecEnv(self)
+
+
+__all__ = ["ResidualConfig", "ResidualEnv", "ResidualParallelEnv", "ResidualVectorEnv"]
