@@ -245,7 +245,13 @@ def _pattern(rows: np.ndarray, cols: np.ndarray, shape) -> tuple[sp.csc_matrix, 
 
 @dataclass
 class MPCDiagnostics:
-    """Per-solve records and event counters over all QPs of a controller (see ``clear``)."""
+    """Per-solve records and event counters over all QPs of a controller (see ``clear``).
+
+    Counts (``n_solves``, ``status_counts``, ``fallback_counts``, ``projected``) cover every
+    solve since the last ``clear``; the per-solve lists (and the timing statistics of
+    ``summary``) keep the most recent ``max_records`` solves, so that a controller in a long
+    training run does not grow without bound.
+    """
 
     status: list[int] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
@@ -253,41 +259,68 @@ class MPCDiagnostics:
     wall_time: list[float] = field(default_factory=list)  # s, update + solve through Python
     fallback: list[str] = field(default_factory=list)  # "", "shifted_plan" or "safe_stop"
     projections: list[bool] = field(default_factory=list)  # command moved onto the input box
+    max_records: int = 200_000
+
+    def __post_init__(self) -> None:
+        self._status_total = Counter(self.status)
+        self._fallback_total = Counter(f for f in self.fallback if f)
+        self._n = len(self.status)
+        self._proj = int(sum(self.projections))
+
+    _LISTS = ("status", "iterations", "solve_time", "wall_time", "fallback", "projections")
+
+    def record(
+        self, status, iterations, solve_time, wall_time, fallback, projections, group: int = 1
+    ) -> None:
+        """Append one call's records (``group`` QPs per call keeps ``subset`` aligned)."""
+        self.status.extend(status)
+        self.iterations.extend(iterations)
+        self.solve_time.extend(solve_time)
+        self.wall_time.extend(wall_time)
+        self.fallback.extend(fallback)
+        self.projections.extend(projections)
+        self._status_total.update(status)
+        self._fallback_total.update(f for f in fallback if f)
+        self._n += len(status)
+        self._proj += int(sum(projections))
+        if len(self.status) > 2 * self.max_records:
+            cut = len(self.status) - self.max_records
+            cut -= cut % max(group, 1)
+            for name in self._LISTS:
+                del getattr(self, name)[:cut]
 
     def clear(self) -> None:
-        for f in ("status", "iterations", "solve_time", "wall_time", "fallback", "projections"):
+        for f in self._LISTS:
             getattr(self, f).clear()
+        self.__post_init__()
+
+    @property
+    def n_solves(self) -> int:
+        return self._n
 
     @property
     def projected(self) -> int:
         """Number of commands moved onto the feasible input box after the solve."""
-        return int(sum(self.projections))
+        return self._proj
 
     @property
     def status_counts(self) -> dict[str, int]:
-        return {STATUS_NAMES[k]: v for k, v in sorted(Counter(self.status).items())}
+        return {STATUS_NAMES[k]: v for k, v in sorted(self._status_total.items())}
 
     @property
     def fallback_counts(self) -> dict[str, int]:
-        c = Counter(f for f in self.fallback if f)
+        c = self._fallback_total
         return {"shifted_plan": c.get("shifted_plan", 0), "safe_stop": c.get("safe_stop", 0)}
 
     def subset(self, i: int, n: int) -> MPCDiagnostics:
-        """Records of QP ``i`` of every group of ``n`` (e.g. one follower of a batched MPC)."""
-        return MPCDiagnostics(
-            self.status[i::n],
-            self.iterations[i::n],
-            self.solve_time[i::n],
-            self.wall_time[i::n],
-            self.fallback[i::n],
-            self.projections[i::n],
-        )
+        """Recorded solves of QP ``i`` of every group of ``n`` (e.g. one follower)."""
+        return MPCDiagnostics(*(getattr(self, f)[i::n] for f in self._LISTS))
 
     def summary(self) -> dict:
         st = np.asarray(self.solve_time)
         wt = np.asarray(self.wall_time)
         out = {
-            "n_solves": len(self.status),
+            "n_solves": self.n_solves,
             "status_counts": self.status_counts,
             "fallback_counts": self.fallback_counts,
             "projected": self.projected,
@@ -646,10 +679,6 @@ class BatchedMPC:
                 dict(H=np.array(H), g=np.array(g), A=A_full, l=lo.copy(), u=hi.copy())
             )
         d = self.diagnostics
-        d.status.extend(status[rows].tolist())
-        d.iterations.extend(iters[rows].tolist())
-        d.solve_time.extend(stime[rows].tolist())
-        d.wall_time.extend(wall[rows].tolist())
 
         ok = ((status == 1) | (status == 2)) & np.all(np.isfinite(x[:, :nz]), axis=1) & act
         dU = np.where(ok[:, None], x[:, :nz], 0.0)
@@ -668,11 +697,19 @@ class BatchedMPC:
         self._has_plan[stop] = False
         du[stop] = stop_dev[stop] - u_prev_dev[stop]
         labels = np.where(ok, "", np.where(shift, "shifted_plan", "safe_stop"))
-        d.fallback.extend(labels[rows].tolist())
-        cmd = self._project(u_prev_dev, du, u_lo_dev, u_hi_dev, rows)
+        cmd, moved = self._project(u_prev_dev, du, u_lo_dev, u_hi_dev)
+        d.record(
+            status[rows].tolist(),
+            iters[rows].tolist(),
+            stime[rows].tolist(),
+            wall[rows].tolist(),
+            labels[rows].tolist(),
+            moved[rows].tolist(),
+            group=Q if active is None else 1,
+        )
         return np.where(act[:, None], cmd, u_prev_dev)
 
-    def _project(self, u_prev, du, u_lo, u_hi, rows) -> np.ndarray:
+    def _project(self, u_prev, du, u_lo, u_hi) -> tuple[np.ndarray, np.ndarray]:
         """Clip the increment to the rate box, then the command to the input box (15).
 
         If the previous input lies outside the input box by more than one increment, the
@@ -682,8 +719,7 @@ class BatchedMPC:
         du_c = np.clip(du, -du_max, du_max)
         cmd = np.clip(u_prev + du_c, u_lo, u_hi)
         moved = np.any(np.abs(cmd - (u_prev + du)) > 1e-6, -1)
-        self.diagnostics.projections.extend(moved[rows].tolist())
-        return cmd
+        return cmd, moved
 
 
 def leader_linearisation(ref_pose, ref_vel, d: float, include_d: bool):

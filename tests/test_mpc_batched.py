@@ -182,3 +182,14 @@ def test_unknown_solver_rejected():
         MPCConfig(solver="cvxpy")
     with pytest.raises(ValueError, match="unconstrained_shortcut"):
         MPCConfig(unconstrained_shortcut=True)
+
+
+def test_diagnostics_are_bounded_but_counts_are_cumulative():
+    mpc = LeaderMPC(MPCConfig())
+    mpc.diagnostics.max_records = 10
+    for _ in range(50):
+        mpc(np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
+    d = mpc.diagnostics
+    assert d.n_solves == 50 and sum(d.status_counts.values()) == 50
+    assert len(d.status) <= 20 and len(d.wall_time) == len(d.status)
+    assert d.summary()["n_solves"] == 50

@@ -223,3 +223,17 @@ def test_training_killed_then_resumed_reaches_target(tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["num_timesteps"] >= 6000
+
+
+def test_committed_recipes_load_and_validate():
+    from pathlib import Path
+
+    from training.config import load_config
+
+    recipes = sorted((Path(__file__).resolve().parents[1] / "training" / "recipes").glob("*.json"))
+    assert len(recipes) >= 3
+    for r in recipes:
+        cfg = load_config(str(r))
+        assert cfg.total_steps > 0 and not set(cfg.val_seeds) & set(range(2000, 2030))
+        cfg.env_config()
+        cfg.residual_config()
