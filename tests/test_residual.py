@@ -237,3 +237,47 @@ def test_committed_recipes_load_and_validate():
         assert cfg.total_steps > 0 and not set(cfg.val_seeds) & set(range(2000, 2030))
         cfg.env_config()
         cfg.residual_config()
+
+
+def test_shared_followers_zero_residual_is_the_reference():
+    pytest.importorskip("stable_baselines3")
+    from wmrf_env.sb3 import SharedFollowerVecEnv
+
+    kw = dict(preset="random", inner_dt=1e-2)
+    shared = SharedFollowerVecEnv(2, residual_alpha=0.5, **kw)
+    shared.seed(4)
+    obs = shared.reset()
+    assert obs.shape == (4, 14)
+    ref_env = FormationVectorEnv(2, autoreset_mode="same_step", **kw)
+    ref_env.reset(seed=4)
+    pol = ReferencePolicy(ref_env.config, batch=2)
+    for _ in range(40):
+        o_ref, *_ = ref_env.step(pol.act_flat(ref_env.full_state()))
+        obs, r, d, infos = shared.step(np.zeros((4, 2), np.float32))
+        np.testing.assert_array_equal(obs[:, :12], o_ref[:, 12:].reshape(4, 12))
+
+
+def test_train_followers_smoke(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from training.config import load_config
+    from training.train import train
+
+    cfg = load_config(
+        None,
+        [
+            'agent="followers"',
+            'mode="residual"',
+            "total_steps=400",
+            "num_envs=2",
+            f'out_dir="{tmp_path}"',
+            "checkpoint_every=200",
+            "eval_every=200",
+            "eval_seconds=1.0",
+            "progress_bar=false",
+            'env={"inner_dt": 0.01}',
+            "val_seeds=[5]",
+            'algo_kwargs={"n_steps": 100, "batch_size": 100, "n_epochs": 1}',
+        ],
+    )
+    summary = train(cfg, log=lambda *a: None)
+    assert summary["num_timesteps"] >= 400 and np.isfinite(summary["best_val_rmse"])

@@ -14,10 +14,16 @@ ALGOS = ("ppo", "sac", "td3")
 MODES = ("residual", "pure")
 
 
+AGENTS = ("leader", "followers")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training run of the leader (``LeaderTracking`` view of the batched env)."""
+    """One training run: the leader (``LeaderTracking`` view of the batched env) or the
+    followers (parameter-shared, the leader driven by the reference policy)."""
 
+    agent: str = "leader"
+    """"leader", or "followers" (one shared policy for every follower of every formation)."""
     algo: str = "ppo"
     """SB3 algorithm: "ppo", "sac" or "td3"."""
     mode: str = "residual"
@@ -59,6 +65,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.agent not in AGENTS:
+            raise ValueError(f"agent must be one of {AGENTS}, got {self.agent!r}")
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         check_int("total_steps", self.total_steps, 1)
@@ -89,8 +97,9 @@ class TrainConfig:
 
         kw = dict(self.env)
         preset = kw.pop("preset", "random")
-        kw.setdefault("leader_action", "torque")
-        kw.setdefault("n_followers", 0)
+        if self.agent == "leader":
+            kw.setdefault("leader_action", "torque")
+            kw.setdefault("n_followers", 0)
         return make_config(preset, **kw)
 
     def residual_config(self):

@@ -108,3 +108,33 @@ def summarize(x: np.ndarray) -> dict[str, Any]:
         "ci95": [lo, hi],
         "n": int(len(x)),
     }
+
+
+def run_follower_episodes(model, obs_rms, cfg) -> np.ndarray:
+    """Formation RMSE ``sqrt(mean_t |X - X^d|^2)`` (after 5 s) per validation seed, for a
+    follower policy trained with :class:`~wmrf_env.sb3.SharedFollowerVecEnv`."""
+    from wmrf_env.sb3 import SharedFollowerVecEnv
+
+    env_cfg = dataclasses.replace(cfg.env_config(), episode_seconds=cfg.eval_seconds)
+    alpha = None
+    if cfg.mode == "residual":
+        alpha = float(np.atleast_1d(np.asarray(cfg.residual_config().alpha, dtype=float))[-1])
+    venv = SharedFollowerVecEnv(len(cfg.val_seeds), residual_alpha=alpha, config=env_cfg)
+    venv.venv.reset(seed=list(cfg.val_seeds))
+    venv.policy.reset()
+    venv._reference()
+    obs = venv._follower_obs(venv.venv._obs())
+    ctrl = Controller("followers", ResidualConfig(), model, obs_rms)
+    B, n = len(cfg.val_seeds), venv.n
+    se = np.zeros(B)
+    cnt = np.zeros(B)
+    skip = int(round(min(5.0, 0.5 * cfg.eval_seconds) / env_cfg.resolved_step_dt))
+    for k in range(env_cfg.max_steps):
+        obs, _, dones, infos = venv.step(ctrl.act(obs))
+        fe = np.array([i["formation_error"] for i in infos]).reshape(B, n, 3)
+        if k >= skip:
+            se += np.sum(fe**2, axis=(1, 2)) / n
+            cnt += 1
+        if dones.any():
+            break
+    return np.sqrt(se / np.maximum(cnt, 1))

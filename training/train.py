@@ -65,7 +65,15 @@ def make_train_env(cfg: TrainConfig):
     from wmrf_env.sb3 import FormationSB3VecEnv
 
     env_cfg = cfg.env_config()
-    if cfg.mode == "residual":
+    if cfg.agent == "followers":
+        from wmrf_env.sb3 import SharedFollowerVecEnv
+
+        alpha = None
+        if cfg.mode == "residual":
+            a = np.atleast_1d(np.asarray(cfg.residual_config().alpha, dtype=float))
+            alpha = float(a[-1])
+        venv = SharedFollowerVecEnv(cfg.num_envs, residual_alpha=alpha, config=env_cfg)
+    elif cfg.mode == "residual":
         venv = ResidualVectorEnv(
             cfg.num_envs, cfg.residual_config(), view="leader", config=env_cfg
         ).as_sb3()
@@ -96,8 +104,12 @@ def _build_model(cfg: TrainConfig, venv, out: Path):
 
 
 def validate(model, venv, cfg: TrainConfig) -> float:
-    """Mean leader RMSE over the validation seeds (deterministic actions)."""
+    """Mean leader RMSE (or followers' formation RMSE) over the validation seeds."""
     obs_rms = venv.obs_rms if hasattr(venv, "obs_rms") else None
+    if cfg.agent == "followers":
+        from training.evaluate import run_follower_episodes
+
+        return float(np.mean(run_follower_episodes(model, obs_rms, cfg)))
     ctrl = Controller("current", cfg.residual_config(), model, obs_rms, cfg.mode)
     res = run_episodes(ctrl, cfg.env_config(), cfg.val_seeds, cfg.eval_seconds)
     return float(np.mean(res["rmse"]))

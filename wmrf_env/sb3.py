@@ -111,10 +111,15 @@ class SharedFollowerVecEnv(_Plumbing):
     The policy being trained acts for every follower (parameter sharing); each leader is
     driven by the batched reference policy (its motion MPC; ATSMC inner loop in the env).
     Observations are the followers' 12 values (see ``FormationParallelEnv``), rewards the
-    followers' own. Keyword arguments go to :class:`~wmrf_env.vector.FormationVectorEnv`.
+    followers' own. With ``residual_alpha`` the followers' actions are residuals on the
+    reference's formation-MPC commands (``clip(reference + alpha * residual)``, velocity
+    level) and each observation gains that follower's reference action (2 values).
+    Keyword arguments go to :class:`~wmrf_env.vector.FormationVectorEnv`.
     """
 
-    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
+    def __init__(
+        self, num_envs: int = 1, *, residual_alpha: float | None = None, **kwargs: Any
+    ) -> None:
         from baselines.policy import ReferencePolicy
 
         kwargs["autoreset_mode"] = "same_step"
@@ -123,22 +128,36 @@ class SharedFollowerVecEnv(_Plumbing):
         self.n = self.venv.config.n_followers
         if self.n < 1:
             raise ValueError("SharedFollowerVecEnv needs n_followers >= 1")
+        if residual_alpha is not None and not (np.isfinite(residual_alpha) and residual_alpha >= 0):
+            raise ValueError(f"residual_alpha must be >= 0, got {residual_alpha!r}")
+        self.alpha = residual_alpha
         self.B = num_envs
-        self.leader_policy = ReferencePolicy(self.venv.config, batch=num_envs)
-        obs_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (len(FOLLOWER_OBS),), np.float32)
+        self.policy = ReferencePolicy(self.venv.config, batch=num_envs)
+        dim = len(FOLLOWER_OBS) + (2 if residual_alpha is not None else 0)
+        obs_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (dim,), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         super().__init__(num_envs * self.n, obs_space, act_space)
         self._actions: np.ndarray | None = None
         self._seed: int | None = None
+        self._ref: np.ndarray | None = None
 
-    def _follower_obs(self, full_obs: np.ndarray) -> np.ndarray:
+    def _reference(self) -> None:
+        acts = self.policy(self.venv.full_state())
+        self._ref = np.stack([acts[k] for k in self.policy.agents], axis=1)  # (B, 1+n, 2)
+
+    def _follower_obs(self, full_obs: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
         lead = full_obs.shape[1] - self.n * len(FOLLOWER_OBS)
-        return full_obs[:, lead:].reshape(-1, len(FOLLOWER_OBS))
+        fo = full_obs[:, lead:].reshape(-1, len(FOLLOWER_OBS))
+        if self.alpha is None:
+            return fo
+        r = (self._ref if ref is None else ref)[:, 1:].reshape(-1, 2)
+        return np.concatenate([fo, np.clip(r, -1, 1).astype(np.float32)], axis=1)
 
     def reset(self) -> np.ndarray:
         obs, _ = self.venv.reset(seed=self._seed)
         self._seed = None
-        self.leader_policy.reset()
+        self.policy.reset()
+        self._reference()
         return self._follower_obs(obs)
 
     def seed(self, seed: int | None = None):
@@ -150,21 +169,29 @@ class SharedFollowerVecEnv(_Plumbing):
 
     def step_wait(self):
         B, n = self.B, self.n
-        leader = self.leader_policy(self.venv.full_state())["leader_0"]
-        acts = np.concatenate([leader, self._actions.reshape(B, 2 * n)], axis=1)
+        ref = self._ref
+        fa = self._actions.reshape(B, n, 2).astype(float)
+        if self.alpha is not None:
+            fa = np.clip(ref[:, 1:] + self.alpha * fa, -1.0, 1.0)
+        acts = np.concatenate([ref[:, 0], fa.reshape(B, 2 * n)], axis=1)
         obs, _, term, trunc, info = self.venv.step(acts)
         # per-follower rewards of the task (column 0 is the leader's)
         r = self.venv.task.last_rewards[:, 1:].reshape(B * n).astype(np.float32)
         done_env = term | trunc
-        for i in np.flatnonzero(done_env):
-            self.leader_policy.reset(i)
+        if done_env.any():
+            self.policy.reset(np.flatnonzero(done_env))
+        self._reference()
         fobs = self._follower_obs(obs)
         dones = np.repeat(done_env, n)
         infos: list[dict[str, Any]] = [{} for _ in range(B * n)]
+        fe = info.get("formation_error")
+        for i in range(B):
+            for j in range(n):
+                infos[i * n + j]["formation_error"] = fe[i, j]
         if done_env.any():
             final = info["final_obs"]
             for i in np.flatnonzero(done_env):
-                fo = self._follower_obs(final[i][None])
+                fo = self._follower_obs(final[i][None], ref[i : i + 1])
                 for j in range(n):
                     infos[i * n + j]["terminal_observation"] = fo[j]
                     infos[i * n + j]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
