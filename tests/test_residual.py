@@ -281,3 +281,19 @@ def test_train_followers_smoke(tmp_path):
     )
     summary = train(cfg, log=lambda *a: None)
     assert summary["num_timesteps"] >= 400 and np.isfinite(summary["best_val_rmse"])
+
+
+def test_failed_episodes_never_score_better_than_the_threshold():
+    from training.config import load_config
+    from training.evaluate import Controller, run_episodes
+
+    class FullThrottle:
+        def predict(self, obs, deterministic=True):
+            return np.ones((len(obs), 2), np.float32), None
+
+    cfg = load_config(None, [])
+    env_cfg = cfg.env_config()
+    ctrl = Controller("bad", cfg.residual_config(), FullThrottle(), None, "pure")
+    out = run_episodes(ctrl, env_cfg, [1, 2], 30.0)
+    assert out["failed"].all()
+    assert np.all(out["rmse"] >= env_cfg.max_tracking_error)

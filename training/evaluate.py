@@ -7,7 +7,9 @@ deterministic actions, for ``seconds`` of simulated time. Per episode:
   ``t >= skip_seconds`` (5 s: after the initial transient, as the paper's claims);
 * ``effort``: ``mean_t(u1^2 + u2^2)`` of the applied generalised inputs (N^2);
 * ``saturated``: some applied input reached 99.9 % of the actuator limit ``u_max``;
-* ``failed``: the episode terminated (diverged) before ``seconds``.
+* ``failed``: the episode terminated (diverged) before ``seconds``; its ``rmse`` is then at
+  least the env's termination threshold ``max_tracking_error`` (a failure never scores
+  better than tracking).
 """
 
 from __future__ import annotations
@@ -82,8 +84,10 @@ def run_episodes(
         alive &= ~(term | trunc)
         if not alive.any():
             break
+    rmse = np.sqrt(se / np.maximum(n, 1))
+    rmse = np.where(failed, np.maximum(rmse, cfg.max_tracking_error), rmse)
     return {
-        "rmse": np.sqrt(se / np.maximum(n, 1)),
+        "rmse": rmse,
         "effort": eff / np.maximum(n, 1),
         "saturated": sat,
         "failed": failed,
