@@ -900,36 +900,12 @@ class BatchedFollowerMPC(BatchedMPC):
         return self._u_prev.reshape(B, n, 2).copy()
 
 
-class LeaderMPC(BatchedLeaderMPC):
-    """The motion MPC for one leader: ``__call__(pose (3,), ref_pose, ref_vel, d) -> (2,)``."""
+class _SingleQP:
+    """Unbatched views of a batch-1 MPC's state."""
 
-    def __init__(self, config: MPCConfig | None = None) -> None:
-        super().__init__(config, 1)
-
-    @property
-    def u_prev(self) -> np.ndarray:
-        return self._u_prev[0]
-
-    @u_prev.setter
-    def u_prev(self, value) -> None:
-        self._u_prev[0] = value
-
-    @property
-    def last_prediction(self):
-        return None if self.last_predictions is None else self.last_predictions[0]
-
-    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0) -> np.ndarray:
-        return super().__call__(pose, ref_pose, ref_vel, d)[0]
-
-
-class FollowerMPC(BatchedFollowerMPC):
-    """The formation MPC for one follower: ``__call__(X (3,), leader_vel, d) -> (2,)``."""
-
-    def __init__(self, desired, config: MPCConfig | None = None, u_ref=None) -> None:
-        desired = np.asarray(desired, dtype=float)
-        if desired.shape != (3,):
-            raise ValueError(f"desired must be a finite [rho, psi, beta], got {desired!r}")
-        super().__init__(desired, config, u_ref, 1)
+    _u_prev: np.ndarray
+    last_predictions: np.ndarray | None
+    last_slacks: np.ndarray
 
     @property
     def u_prev(self) -> np.ndarray:
@@ -946,6 +922,26 @@ class FollowerMPC(BatchedFollowerMPC):
     @property
     def last_slack(self) -> float:
         return float(self.last_slacks[0])
+
+
+class LeaderMPC(_SingleQP, BatchedLeaderMPC):
+    """The motion MPC for one leader: ``__call__(pose (3,), ref_pose, ref_vel, d) -> (2,)``."""
+
+    def __init__(self, config: MPCConfig | None = None) -> None:
+        super().__init__(config, 1)
+
+    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0) -> np.ndarray:
+        return super().__call__(pose, ref_pose, ref_vel, d)[0]
+
+
+class FollowerMPC(_SingleQP, BatchedFollowerMPC):
+    """The formation MPC for one follower: ``__call__(X (3,), leader_vel, d) -> (2,)``."""
+
+    def __init__(self, desired, config: MPCConfig | None = None, u_ref=None) -> None:
+        desired = np.asarray(desired, dtype=float)
+        if desired.shape != (3,):
+            raise ValueError(f"desired must be a finite [rho, psi, beta], got {desired!r}")
+        super().__init__(desired, config, u_ref, 1)
 
     def __call__(self, formation, leader_vel, d: float, leader_ref_vel=None) -> np.ndarray:
         return super().__call__(formation, leader_vel, d, leader_ref_vel)[0, 0]

@@ -10,9 +10,7 @@ is ``best/``; the final one ``final/``.
 from __future__ import annotations
 
 import json
-import os
 import pickle
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ import numpy as np
 
 from training.config import TrainConfig
 from training.evaluate import Controller, run_episodes
+from wmrf_env.cli import atomic_write_bytes as _atomic_bytes
 
 
 def _require_sb3():
@@ -29,21 +28,6 @@ def _require_sb3():
         import torch  # noqa: F401
     except ImportError as exc:
         raise ImportError("training needs the rl extra: pip install 'wmrf-env[rl]'") from exc
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _save_model(model, folder: Path, venv, with_buffer: bool) -> None:

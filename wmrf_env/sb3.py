@@ -57,23 +57,18 @@ class _Plumbing(VecEnv):
         return list(indices)
 
 
-class FormationSB3VecEnv(_Plumbing):
-    """``FormationVectorEnv`` (same-step autoreset) as an SB3 ``VecEnv``.
+class _SameStepSB3(_Plumbing):
+    """SB3 ``VecEnv`` over a batched source with same-step autoreset (``reset(seed)`` and
+    ``step(actions)`` returning Gymnasium vector tuples with ``final_obs``)."""
 
-    Keyword arguments are those of :class:`~wmrf_env.vector.FormationVectorEnv`.
-    """
-
-    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
-        kwargs["autoreset_mode"] = "same_step"
-        self.venv = FormationVectorEnv(num_envs, **kwargs)
-        super().__init__(
-            num_envs, self.venv.single_observation_space, self.venv.single_action_space
-        )
+    def _init_source(self, source, observation_space, action_space) -> None:
+        self._source = source
+        super().__init__(source.num_envs, observation_space, action_space)
         self._actions: np.ndarray | None = None
         self._seed: int | None = None
 
     def reset(self) -> np.ndarray:
-        obs, _ = self.venv.reset(seed=self._seed)
+        obs, _ = self._source.reset(seed=self._seed)
         self._seed = None
         return obs
 
@@ -85,12 +80,26 @@ class FormationSB3VecEnv(_Plumbing):
         self._actions = np.asarray(actions)
 
     def step_wait(self):
-        obs, rew, term, trunc, info = self.venv.step(self._actions)
+        obs, rew, term, trunc, info = self._source.step(self._actions)
         infos = _split_infos(info, self.num_envs)
         for i in np.flatnonzero(term | trunc):
             infos[i]["terminal_observation"] = info["final_obs"][i]
             infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
         return obs, rew.astype(np.float32), term | trunc, infos
+
+
+class FormationSB3VecEnv(_SameStepSB3):
+    """``FormationVectorEnv`` (same-step autoreset) as an SB3 ``VecEnv``.
+
+    Keyword arguments are those of :class:`~wmrf_env.vector.FormationVectorEnv`.
+    """
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
+        kwargs["autoreset_mode"] = "same_step"
+        self.venv = FormationVectorEnv(num_envs, **kwargs)
+        self._init_source(
+            self.venv, self.venv.single_observation_space, self.venv.single_action_space
+        )
 
 
 def _split_infos(info: dict[str, Any], n: int) -> list[dict[str, Any]]:
@@ -198,37 +207,15 @@ class SharedFollowerVecEnv(_Plumbing):
         return fobs, r, dones, infos
 
 
-class ResidualSB3VecEnv(_Plumbing):
+class ResidualSB3VecEnv(_SameStepSB3):
     """A :class:`~wmrf_env.residual.ResidualVectorEnv` as an SB3 ``VecEnv``: the agent's
     actions are residuals on top of the batched reference policy."""
 
     def __init__(self, residual_venv) -> None:
         self.rvenv = residual_venv
         self.venv = residual_venv.venv
-        super().__init__(
-            residual_venv.num_envs,
+        self._init_source(
+            residual_venv,
             residual_venv.single_observation_space,
             residual_venv.single_action_space,
         )
-        self._actions: np.ndarray | None = None
-        self._seed: int | None = None
-
-    def reset(self) -> np.ndarray:
-        obs, _ = self.rvenv.reset(seed=self._seed)
-        self._seed = None
-        return obs
-
-    def seed(self, seed: int | None = None):
-        self._seed = seed
-        return [None if seed is None else seed + i for i in range(self.num_envs)]
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
-    def step_wait(self):
-        obs, rew, term, trunc, info = self.rvenv.step(self._actions)
-        infos = _split_infos(info, self.num_envs)
-        for i in np.flatnonzero(term | trunc):
-            infos[i]["terminal_observation"] = info["final_obs"][i]
-            infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
-        return obs, rew.astype(np.float32), term | trunc, infos
