@@ -9,8 +9,9 @@
 2. reference policy in the loop (MPC every step + the env's 1 ms ATSMC inner loop, and a
    10 ms inner-loop variant), B = 1 and 64, per QP backend;
 3. per-QP wall time (update + solve through Python) against the solver's own reported time;
-4. SB3 PPO training throughput with the reference policy in the loop (parameter-shared
-   followers, leaders driven by the batched reference policy).
+4. SB3 PPO training throughput with the reference policy in the loop: the residual-RL
+   recipe's leader setup, and parameter-shared followers with leaders driven by the
+   batched reference policy.
 """
 
 from __future__ import annotations
@@ -112,8 +113,18 @@ def ppo_rows(total: int) -> list[tuple]:
         return [("SB3 not installed (pip install 'wmrf-env[rl]')", 0, np.nan)]
     import torch
 
+    from wmrf_env.residual import ResidualConfig, ResidualVectorEnv
+
     torch.set_num_threads(1)
     rows = []
+    # the residual-RL recipe's setup: leader in torque mode, reference MPC + ATSMC in the loop
+    venv = ResidualVectorEnv(16, ResidualConfig(alpha=0.5), view="leader").as_sb3()
+    model = PPO("MlpPolicy", venv, n_steps=512, batch_size=2048, n_epochs=5, seed=0, verbose=0)
+    t0 = time.perf_counter()
+    model.learn(total)
+    el = time.perf_counter() - t0
+    rows.append(("PPO, residual leader (torque mode, 10 ms steps), 16 envs", total / el,
+                 total / el))
     for inner in (1e-3, 1e-2):
         venv = SharedFollowerVecEnv(32, preset="random", inner_dt=inner)
         model = PPO("MlpPolicy", venv, n_steps=64, batch_size=256, n_epochs=4, seed=0, verbose=0)
@@ -160,7 +171,7 @@ def main() -> None:
         print(f"| {solver} | {B} | {name} | {w:.1f} | {s:.1f} | {ratio:.2f} |")
     if not args.skip_ppo:
         print("\n## SB3 PPO with the reference policy in the loop\n")
-        print("| run | env-steps/s | follower-steps/s |")
+        print("| run | env-steps/s | agent-steps/s |")
         print("|---|---|---|")
         for label, sps, aps in ppo_rows(args.ppo_steps):
             print(f"| {label} | {sps:,.0f} | {aps:,.0f} |")

@@ -149,7 +149,8 @@ def plot(res: dict[str, Any], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.bar(range(len(names)), m, yerr=err, capsize=4, color="C0")
     ax.set_xticks(range(len(names)), names, rotation=20, ha="right", fontsize=8)
-    ax.set_ylabel("leader RMSE (m), non-saturating")
+    ax.set_yscale("log")  # a diverged controller (5 m) next to ~0.02 m ones
+    ax.set_ylabel("leader RMSE (m), non-saturating (log)")
     ax.set_title("held-out seeds, mean and 95% bootstrap CI")
     ax.grid(axis="y", alpha=0.3)
     fig.savefig(path, dpi=110, bbox_inches="tight")
