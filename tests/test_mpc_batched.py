@@ -191,5 +191,5 @@ def test_diagnostics_are_bounded_but_counts_are_cumulative():
         mpc(np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
     d = mpc.diagnostics
     assert d.n_solves == 50 and sum(d.status_counts.values()) == 50
-    assert len(d.status) <= 20 and len(d.wall_time) == len(d.status)
+    assert len(d.status) <= 20 and len(d.iterations) == len(d.status)
     assert d.summary()["n_solves"] == 50
