@@ -297,3 +297,18 @@ def test_failed_episodes_never_score_better_than_the_threshold():
     out = run_episodes(ctrl, env_cfg, [1, 2], 30.0)
     assert out["failed"].all()
     assert np.all(out["rmse"] >= env_cfg.max_tracking_error)
+
+
+def test_evaluation_uses_the_full_alpha_after_warm_up():
+    from training.config import load_config
+    from training.evaluate import Controller, run_episodes
+
+    class Push:
+        def predict(self, obs, deterministic=True):
+            return np.full((len(obs), 2), 0.5, np.float32), None
+
+    cfg = load_config(None, ['residual={"alpha": 0.3, "alpha_warmup_steps": 100000}'])
+    env_cfg = cfg.env_config()
+    ref = run_episodes(Controller("ref", cfg.residual_config()), env_cfg, [3], 6.0)
+    pushed = run_episodes(Controller("push", cfg.residual_config(), Push()), env_cfg, [3], 6.0)
+    assert pushed["effort"][0] != ref["effort"][0]

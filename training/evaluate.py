@@ -48,6 +48,8 @@ def run_episodes(
     """One episode per seed, batched; returns per-episode metric arrays."""
     cfg = dataclasses.replace(env_config, episode_seconds=float(seconds))
     B = len(seeds)
+    # a trained residual acts with its full alpha (the warm-up belongs to training)
+    residual = dataclasses.replace(ctrl.residual, alpha_warmup_steps=0)
     if ctrl.mode == "pure":
         # the reference is not in the loop: alpha = 1 on the raw action, reference ignored
         from wmrf_env.vector import FormationVectorEnv
@@ -56,7 +58,7 @@ def run_episodes(
         obs, _ = venv.reset(seed=list(seeds))
         step = lambda a: venv.step(a)
     else:
-        rv = ResidualVectorEnv(B, ctrl.residual, view="leader", config=cfg)
+        rv = ResidualVectorEnv(B, residual, view="leader", config=cfg)
         obs, _ = rv.reset(seed=list(seeds))
         step = rv.step
     u_max = np.asarray(cfg.u_max)
