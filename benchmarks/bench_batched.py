@@ -123,8 +123,9 @@ def ppo_rows(total: int) -> list[tuple]:
     t0 = time.perf_counter()
     model.learn(total)
     el = time.perf_counter() - t0
-    rows.append(("PPO, residual leader (torque mode, 10 ms steps), 16 envs", total / el,
-                 total / el))
+    rows.append(
+        ("PPO, residual leader (torque mode, 10 ms steps), 16 envs", total / el, total / el)
+    )
     for inner in (1e-3, 1e-2):
         venv = SharedFollowerVecEnv(32, preset="random", inner_dt=inner)
         model = PPO("MlpPolicy", venv, n_steps=64, batch_size=256, n_epochs=4, seed=0, verbose=0)

@@ -145,12 +145,16 @@ def plot(res: dict[str, Any], path: Path) -> None:
     names = list(res["controllers"])
     m = [res["controllers"][n]["rmse_non_saturating"]["mean"] for n in names]
     ci = [res["controllers"][n]["rmse_non_saturating"]["ci95"] for n in names]
+    if not np.all(np.isfinite(m)):  # e.g. every seed saturates: nothing to draw
+        return
     err = np.array([[mm - c[0] for mm, c in zip(m, ci)], [c[1] - mm for mm, c in zip(m, ci)]])
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.bar(range(len(names)), m, yerr=err, capsize=4, color="C0")
     ax.set_xticks(range(len(names)), names, rotation=20, ha="right", fontsize=8)
-    ax.set_yscale("log")  # a diverged controller (5 m) next to ~0.02 m ones
-    ax.set_ylabel("leader RMSE (m), non-saturating (log)")
+    vals = np.asarray(m, dtype=float)
+    if np.all(np.isfinite(vals)) and np.all(vals > 0):
+        ax.set_yscale("log")  # a diverged controller (5 m) next to ~0.02 m ones
+    ax.set_ylabel("leader RMSE (m), non-saturating")
     ax.set_title("held-out seeds, mean and 95% bootstrap CI")
     ax.grid(axis="y", alpha=0.3)
     fig.savefig(path, dpi=110, bbox_inches="tight")
