@@ -28,6 +28,18 @@ def _save(fig, path: Path) -> str:
     return str(path)
 
 
+def _finish_panels(fig, axes, title: str, path: Path) -> str:
+    """Shared tail of the stacked time-series figures: grids, legends, labels, save."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title(title)
+    out = _save(fig, path)
+    _plt().close(fig)
+    return out
+
+
 def fig_trajectory(res: SimResult, title: str, path: Path) -> str:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
@@ -114,13 +126,7 @@ def fig_leader_velocity(res: SimResult, path: Path) -> str:
         ax.step(res.t, res.vd[:, j], where="post", lw=1.2, label="MPC command $v^d$")
         ax.plot(res.t_inner, vel[:, j], lw=0.9, label="leader (ATSMC)")
         ax.set_ylabel(lab)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    axes[0].set_title("Leader velocity tracking (cf. Fig. 9)")
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return _finish_panels(fig, axes, "Leader velocity tracking (cf. Fig. 9)", path)
 
 
 def fig_follower_velocity(res: SimResult, path: Path) -> str:
@@ -132,13 +138,7 @@ def fig_follower_velocity(res: SimResult, path: Path) -> str:
                 res.t, res.follower_cmd[:, i, j], where="post", lw=1.2, label=f"follower {i + 1}"
             )
         ax.set_ylabel(lab)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    axes[0].set_title("Followers' velocities (cf. Fig. 10)")
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return _finish_panels(fig, axes, "Followers' velocities (cf. Fig. 10)", path)
 
 
 def fig_estimate(res: SimResult, path: Path) -> str:
@@ -171,13 +171,7 @@ def fig_control(res: SimResult, path: Path) -> str:
         ax.plot(res.t_inner, u[:, j], lw=0.4, alpha=0.5, label="u (every inner step)")
         ax.plot(res.t_inner, np.convolve(u[:, j], k, mode="same"), lw=1.2, label="0.1 s average")
         ax.set_ylabel(lab)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    axes[0].set_title("Leader control inputs (cf. Fig. 12)")
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return _finish_panels(fig, axes, "Leader control inputs (cf. Fig. 12)", path)
 
 
 def paper_figures(with_res: SimResult, without_res: SimResult, outdir: Path) -> list[str]:
