@@ -40,6 +40,8 @@ class ReferencePolicy:
         The env's :class:`~wmrf_env.config.FormationConfig`.
     mpc:
         MPC settings (``T`` is taken from the config). Defaults: the paper's.
+    follower_mpc:
+        Settings of the followers' formation MPCs; None: ``mpc``.
     atsmc:
         ATSMC gains for torque-mode robots (``dt`` is taken from ``step_dt``).
     compensation:
@@ -61,9 +63,12 @@ class ReferencePolicy:
         compensation: bool = True,
         follower_u_ref=None,
         batch: int = 1,
+        follower_mpc: MPCConfig | None = None,
     ) -> None:
         self.cfg = cfg = config
         mpc = dataclasses.replace(mpc or MPCConfig(), T=cfg.T)
+        if follower_mpc is not None:
+            follower_mpc = dataclasses.replace(follower_mpc, T=cfg.T)
         dt = cfg.resolved_step_dt
         atsmc = dataclasses.replace(atsmc or ATSMCConfig(), dt=dt)
         if not compensation:
@@ -74,6 +79,7 @@ class ReferencePolicy:
             cfg.plant,
             mpc,
             atsmc,
+            follower_mpc=follower_mpc,
             follower_u_ref=follower_u_ref,
             batch=batch,
         )
@@ -117,10 +123,19 @@ class ReferencePolicy:
         ref = ReferenceSample(s[:, o : o + 3], s[:, o + 3 : o + 5], np.zeros((len(s), 2)))
         return leader, followers, ref
 
-    def physical(self, state: np.ndarray) -> np.ndarray:
-        """Physical commands ``(B, 1 + n, 2)``: ``[v, w]`` or ``[u1, u2]`` per robot."""
+    def physical(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
+        """Physical commands ``(B, 1 + n, 2)``: ``[v, w]`` or ``[u1, u2]`` per robot.
+
+        ``follower_view`` (same layout as ``state``) is the state as the followers' MPCs
+        receive it; only its leader part is read (e.g. a delayed leader, see
+        :mod:`wmrf_env.bench`). By default the followers see ``state``.
+        """
         s = np.asarray(state, dtype=float).reshape(self.batch, -1)
         leader, followers, ref = self._unpack(s)
+        seen = None
+        if follower_view is not None:
+            fl = np.asarray(follower_view, dtype=float).reshape(self.batch, -1)[:, 0:6]
+            seen = (fl[:, :3], fl[:, 4:6])
         robots = np.concatenate([leader[:, None], followers], axis=1)
         fresh = np.isnan(self.z_d[:, 0, 0])
         self.z_d[fresh] = robots[fresh][..., [3, 2]]
@@ -134,6 +149,7 @@ class ReferencePolicy:
                 followers[..., :3],
                 ref,
                 active=None if due.all() else due,
+                leader_seen=seen,
             )
             self.cmd[due] = np.concatenate([vd[:, None], fc], axis=1)[due]
         self.k += 1

@@ -208,12 +208,15 @@ class ReferenceController:
         follower_poses: np.ndarray,
         ref: ReferenceSample,
         active: np.ndarray | None = None,
+        leader_seen: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """One outer step: ``(v_l^d(k), follower commands)`` from the measured poses.
 
         Batched shapes ``(B, 3)``, ``(B, 2)``, ``(B, n, 3)`` give ``(B, 2)``, ``(B, n, 2)``;
         with ``batch == 1`` unbatched inputs give unbatched outputs. ``active`` (B,) bool
         re-plans only those formations (the others return their previous commands).
+        ``leader_seen`` ``(pose, vel)`` is the leader as the followers receive it (e.g. over
+        a delayed link); by default the followers see ``leader_pose`` and ``leader_vel``.
         """
         single = np.ndim(leader_pose) == 1
         B, n, d = self.batch, self.n, self.model.d
@@ -223,6 +226,9 @@ class ReferenceController:
             lp, np.reshape(ref.pose, (B, 3)), np.reshape(ref.vel, (B, 2)), d, active=active
         )
         if n:
+            if leader_seen is not None:
+                lp = np.asarray(leader_seen[0], dtype=float).reshape(B, 3)
+                lv = np.asarray(leader_seen[1], dtype=float).reshape(B, 2)
             fp = np.asarray(follower_poses, dtype=float).reshape(B, n, 3)
             X = poses_to_formation(lp[:, None, :], fp, d)
             cmds = self.follower_mpc(

@@ -11,20 +11,7 @@ import numpy as np
 
 from training.config import TrainConfig, load_config
 from training.evaluate import Controller, bootstrap_ci, run_episodes, summarize
-
-
-def parse_seeds(text: str) -> list[int]:
-    try:
-        if ":" in text:
-            a, b = (int(x) for x in text.split(":"))
-            seeds = list(range(a, b))
-        else:
-            seeds = [int(x) for x in text.split(",") if x]
-    except ValueError:
-        raise ValueError(f"seeds must be 'a:b' or 'a,b,c', got {text!r}") from None
-    if not seeds:
-        raise ValueError(f"seeds must not be empty, got {text!r}")
-    return seeds
+from wmrf_env.bench.suites import parse_seeds
 
 
 def paired_ci(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:

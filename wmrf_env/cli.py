@@ -1,4 +1,5 @@
-"""The ``wmrf`` command line: ``wmrf paper`` reproduces the paper's Section 4."""
+"""The ``wmrf`` command line: ``wmrf paper`` reproduces the paper's Section 4; ``wmrf train``,
+``wmrf eval`` (residual RL) and ``wmrf bench`` (the benchmark suite)."""
 
 from __future__ import annotations
 
@@ -143,6 +144,70 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 2
 
 
+def _split(text: str | None) -> list[str] | None:
+    if not text:
+        return None
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _bench_list() -> str:
+    from wmrf_env.bench.controllers import BUILTIN
+    from wmrf_env.bench.suites import LATEST, SUITES, suite_hash
+
+    lines = ["suites (name -> latest version):"]
+    lines += [f"  {k} -> {v}" for k, v in LATEST.items()]
+    for sid, s in SUITES.items():
+        lines.append(f"\n{sid} (sha256 {suite_hash(s)[:16]}): {s.description}")
+        for sc in s.scenarios:
+            lines.append(f"  {sc.name:<16} {len(sc.seeds):>3} seeds {sc.seconds:>5.0f} s  "
+                         f"{sc.description}")
+    lines.append("\ncontrollers (or a training run folder, optionally label=path):")
+    lines += [f"  {k:<18} {v.description}" for k, v in BUILTIN.items()]
+    return "\n".join(lines)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from wmrf_env.bench.bench import run_bench
+    from wmrf_env.bench.report import summary_screen
+
+    if args.list:
+        print(_bench_list())
+        return 0
+    seeds = None
+    if args.seeds:
+        from wmrf_env.bench.suites import parse_seeds, validate_seeds
+
+        try:
+            seeds = list(validate_seeds(parse_seeds(args.seeds), "--seeds"))
+        except ValueError as exc:
+            print(f"wmrf bench: {exc}", file=sys.stderr)
+            return 2
+    try:
+        result = run_bench(
+            args.suite,
+            _split(args.controllers),
+            _split(args.scenarios),
+            seeds,
+            args.seconds,
+            args.out,
+            args.backend,
+            args.address,
+            args.workers,
+            plots=not args.no_plots,
+            command="wmrf bench " + " ".join(sys.argv[2:] if args.argv is None else args.argv),
+        )
+    except (ValueError, RuntimeError, ImportError) as exc:
+        print(f"wmrf bench: {exc}", file=sys.stderr)
+        return 2
+    print()
+    print(summary_screen(result))
+    for w in result["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    out = args.out or f"results/bench/{result['suite']}"
+    print(f"\n{len(result['cells'])} cells in {result['run_wall_s']:.0f} s -> {out}/summary.md")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wmrf", description="wmrf-env command line")
     sub = p.add_subparsers(dest="command", required=True)
@@ -186,11 +251,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pe.add_argument("--out", default="results/eval", help="output folder")
     pe.set_defaults(func=cmd_eval)
+    pb = sub.add_parser(
+        "bench", help="benchmark controllers on a frozen scenario suite (resumable)"
+    )
+    pb.add_argument("--suite", default="standard", help="suite name or id (default: standard)")
+    pb.add_argument(
+        "--controllers",
+        default=None,
+        help="comma-separated built-in names and/or training run folders ([label=]path); "
+        "default: every built-in",
+    )
+    pb.add_argument("--scenarios", default=None, help="comma-separated subset of the suite")
+    pb.add_argument(
+        "--seeds", default=None, help="override the suite's seeds (a:b or a,b,c; not citable)"
+    )
+    pb.add_argument(
+        "--seconds", type=float, default=None, help="override the episode length (not citable)"
+    )
+    pb.add_argument("--out", default=None, help="output folder (default results/bench/<suite>)")
+    pb.add_argument("--backend", default="local", choices=("local", "ray"))
+    pb.add_argument("--address", default=None, help="Ray cluster address (default: a local one)")
+    pb.add_argument(
+        "--workers", type=int, default=None, help="parallel cells (default: all cores)"
+    )
+    pb.add_argument("--no-plots", action="store_true", help="skip summary.png")
+    pb.add_argument("--list", action="store_true", help="list suites, scenarios, controllers")
+    pb.set_defaults(func=cmd_bench, argv=None)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if argv is not None and args.command == "bench":
+        args.argv = list(argv[1:])
     return int(args.func(args))
 
 

@@ -1,0 +1,225 @@
+"""``wmrf bench``: controllers x scenarios x seeds, resumable, on a process pool or Ray.
+
+Output folder (``results/bench/<suite id>`` by default):
+
+* ``cells/<controller>__<scenario>.json``: one finished cell each, written atomically as it
+  arrives; a rerun skips every cell whose file has the same key (suite hash, scenario,
+  controller fingerprint, seeds, length, package version) and retries cells that raised;
+* ``results.json`` (everything: definitions, per-episode metrics, aggregates),
+  ``episodes.csv``, ``summary.csv``, ``summary.md`` and ``summary.png``, rewritten at the end
+  (each atomically: a temp file, then a rename).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from wmrf_env.bench import report
+from wmrf_env.bench.backends import BACKENDS, run_local, run_ray
+from wmrf_env.bench.controllers import DEFAULT_CONTROLLERS, resolve_controller
+from wmrf_env.bench.runner import Cell, make_cell
+from wmrf_env.bench.suites import DEFAULT_SUITE, get_suite, suite_hash, validate_seeds
+
+
+class Progress:
+    """Cells done / total with elapsed time and ETA; redraws one line on a terminal."""
+
+    def __init__(self, total: int, skipped: int, workers: int, stream=None) -> None:
+        self.total, self.done, self.workers = total, skipped, max(workers, 1)
+        self.stream = stream if stream is not None else sys.stderr
+        self.t0 = time.perf_counter()
+        self.ran = 0
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def update(self, res: dict) -> None:
+        self.done += 1
+        self.ran += 1
+        el = time.perf_counter() - self.t0
+        left = self.total - self.done
+        eta = el / self.ran * left
+        frac = self.done / max(self.total, 1)
+        bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
+        fails = sum(bool(e["failed"]) for e in res["episodes"])
+        tag = "error" if res["status"] == "error" else f"{fails} failed" if fails else "ok"
+        line = (
+            f"[{bar}] {self.done}/{self.total} {100 * frac:3.0f}% "
+            f"{_clock(el)} elapsed, ETA {_clock(eta)} | {res['controller']} x "
+            f"{res['scenario']}: {res['wall_s']:.1f} s, {tag}"
+        )
+        if self.tty:
+            self.stream.write("\r\033[K" + line + ("\n" if left == 0 else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _clock(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 60:d}:{s % 60:02d}"
+
+
+def atomic_write(path: Path, data: bytes | str) -> None:
+    from wmrf_env.cli import atomic_write_bytes
+
+    atomic_write_bytes(path, data.encode() if isinstance(data, str) else data)
+
+
+def plan(
+    suite_name: str = DEFAULT_SUITE,
+    controllers=None,
+    scenarios=None,
+    seeds=None,
+    seconds: float | None = None,
+) -> tuple[object, list, list[Cell]]:
+    """Resolve every name and build the cells; all bad input fails here, before any run."""
+    suite = get_suite(suite_name)
+    specs = [resolve_controller(c) for c in (controllers or DEFAULT_CONTROLLERS)]
+    names = [s.name for s in specs]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"controller names must be distinct, repeated: {dup} (use label=path)")
+    scen = [suite.scenario(s) for s in scenarios] if scenarios else list(suite.scenarios)
+    if seeds is not None:
+        seeds = validate_seeds(seeds, "--seeds")
+    if seconds is not None and not (isinstance(seconds, (int, float)) and 0 < seconds <= 3600):
+        raise ValueError(f"--seconds must be in (0, 3600], got {seconds!r}")
+    cells = [
+        make_cell(
+            suite,
+            sc,
+            spec,
+            (sc.seeds[:1] if sc.deterministic else seeds) if seeds is not None else sc.seeds,
+            seconds or sc.seconds,
+        )
+        for spec in specs
+        for sc in scen
+    ]
+    return suite, specs, cells
+
+
+def run_bench(
+    suite: str = DEFAULT_SUITE,
+    controllers=None,
+    scenarios=None,
+    seeds=None,
+    seconds: float | None = None,
+    out: str | Path | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+    plots: bool = True,
+    progress: bool = True,
+    command: str = "",
+    stream=None,
+) -> dict:
+    """Run (or resume) a bench; returns the ``results.json`` content."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
+    suite_obj, specs, cells = plan(suite, controllers, scenarios, seeds, seconds)
+    t_start = time.perf_counter()
+    out = Path(out or Path("results") / "bench" / suite_obj.id)
+    cell_dir = out / "cells"
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    finished: dict[str, dict] = {}
+    todo: list[Cell] = []
+    for c in cells:
+        f = cell_dir / c.file_name
+        prev = None
+        if f.is_file():
+            try:
+                prev = json.loads(f.read_text())
+            except ValueError:
+                prev = None  # a foreign or damaged file: recompute
+        if prev and prev.get("key") == c.key and prev.get("status") == "ok":
+            finished[c.key] = prev
+        else:
+            todo.append(c)
+    nw = workers or os.cpu_count() or 1
+    stream = stream if stream is not None else sys.stderr
+    if progress:
+        stream.write(
+            f"wmrf bench {suite_obj.id}: {len(cells)} cells ({len(cells) - len(todo)} done "
+            f"before, {len(todo)} to run) on {backend} with {nw} worker(s) -> {out}\n"
+        )
+    bar = Progress(len(cells), len(cells) - len(todo), nw, stream) if progress else None
+
+    def on_result(res: dict) -> None:
+        atomic_write(
+            cell_dir / f"{res['controller']}__{res['scenario']}.json",
+            json.dumps(res, indent=1, sort_keys=True),
+        )
+        finished[res["key"]] = res
+        if bar:
+            bar.update(res)
+
+    if todo:
+        if backend == "ray":
+            run_ray(todo, workers, on_result, address)
+        else:
+            run_local(todo, nw, on_result)
+    ordered = [finished[c.key] for c in cells]
+    rows, warnings = report.aggregates(ordered, suite_obj)
+    errors = [
+        f"{c['controller']} on {c['scenario']}: {c['error'].splitlines()[0]}"
+        for c in ordered
+        if c["status"] == "error"
+    ]
+    frozen = seeds is None and seconds is None
+    result = {
+        "suite": suite_obj.id,
+        "suite_hash": suite_hash(suite_obj),
+        "package_version": _version(),
+        "command": command or "wmrf bench",
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "run_wall_s": time.perf_counter() - t_start,
+        "cells_wall_s": float(sum(c["wall_s"] for c in ordered)),
+        "backend": backend,
+        "frozen_seeds": frozen,
+        "controllers": [s.name for s in specs],
+        "controller_specs": [asdict(s) for s in specs],
+        "scenarios": list(dict.fromkeys(c.scenario for c in cells)),
+        "scenario_defs": [asdict(s) for s in suite_obj.scenarios],
+        "warnings": warnings + [f"cell raised: {e}" for e in errors],
+        "aggregates": rows,
+        "cells": ordered,
+    }
+    result = _clean(result)
+    atomic_write(
+        out / "results.json", json.dumps(result, indent=1, sort_keys=True, allow_nan=False)
+    )
+    atomic_write(out / "episodes.csv", report.episodes_csv(ordered))
+    atomic_write(out / "summary.csv", report.summary_csv(rows))
+    atomic_write(out / "summary.md", report.markdown(result))
+    if plots:
+        png = report.plot(result)
+        if png is not None:
+            atomic_write(out / "summary.png", png)
+        elif progress:
+            stream.write("no summary.png: matplotlib is missing (pip install 'wmrf-env[plot]')\n")
+    return result
+
+
+def _clean(x):
+    """JSON-ready copy: non-finite floats become None (read back as NaN), tuples lists."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _version() -> str:
+    from wmrf_env import __version__
+
+    return __version__

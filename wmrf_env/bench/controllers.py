@@ -1,0 +1,300 @@
+"""Controllers of ``wmrf bench``: the built-in variants, and saved RL / residual-RL models.
+
+A controller is a :class:`ControllerSpec` (picklable, JSON-able) that :func:`build` turns into
+an :class:`Agent` for one scenario and a batch of episodes. Built-ins (:data:`BUILTIN`):
+
+* ``reference``: the paper's composite controller (MPC (13)/(14) + ATSMC (26)), paper gains;
+* ``reference_retuned``: MPC ``Q = diag(10, 10, 1)`` (leader and followers), ATSMC
+  ``mu = 1000`` and a 0.02 boundary layer: the best point of ``wmrf eval --retune``'s grid
+  on the validation seeds of the leader-tracking task (tuned without followers);
+
+``options`` of a reference: ``mpc`` (every MPC), ``follower_mpc`` (the followers' MPCs, if
+they differ), ``atsmc`` overrides,
+``compensation`` and ``limits`` (the ATSMC gets the scenario's ``u_max``).
+* ``reference_limits``: paper gains, the ATSMC told the actuator limits ``u_max`` of the
+  scenario, with projection anti-windup of the adaptive estimate;
+* ``reference_no_comp``: paper gains without the adaptive compensation (``F^ = 0``);
+* ``classical``: Kanayama tracking + PI velocity loops (:mod:`baselines.classical`).
+
+Any other name is read as the path of a training run of ``wmrf train`` (a folder with
+``config.json`` and ``best/model.zip``), optionally ``label=path``; its leader policy acts
+(residual on the reference, or pure) and the followers use the reference.
+
+Adding a controller: add a ``ControllerSpec`` to :data:`BUILTIN` whose ``kind`` is handled in
+:func:`build`, or give a new ``kind`` an :class:`Agent` subclass (see ``docs/benchmark.md``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+KINDS = ("reference", "classical", "model")
+_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    name: str
+    kind: str
+    options: dict = field(default_factory=dict)
+    description: str = ""
+
+    def fingerprint(self) -> str:
+        """Hash of what determines the controller's behaviour (model files included)."""
+        h = hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=repr).encode())
+        if self.kind == "model":
+            run = Path(self.options["path"])
+            h.update((run / "config.json").read_bytes())
+            h.update((run / self.options.get("which", "best") / "model.zip").read_bytes())
+            norm = run / self.options.get("which", "best") / "vecnormalize.pkl"
+            if norm.is_file():
+                h.update(norm.read_bytes())
+        return h.hexdigest()
+
+
+BUILTIN: dict[str, ControllerSpec] = {
+    s.name: s
+    for s in (
+        ControllerSpec("reference", "reference", {}, "MPC + ATSMC, the paper's gains"),
+        ControllerSpec(
+            "reference_retuned",
+            "reference",
+            {
+                "mpc": {"Q": (10.0, 10.0, 1.0)},
+                "atsmc": {"mu": (1000.0, 1000.0), "boundary_layer": 0.02},
+            },
+            "MPC + ATSMC, retuned (Q, mu, boundary layer)",
+        ),
+        ControllerSpec(
+            "reference_limits",
+            "reference",
+            {"atsmc": {"anti_windup": "projection"}, "limits": True},
+            "MPC + ATSMC with actuator limits and anti-windup",
+        ),
+        ControllerSpec(
+            "reference_no_comp",
+            "reference",
+            {"compensation": False},
+            "MPC + ATSMC without adaptive compensation",
+        ),
+        ControllerSpec("classical", "classical", {}, "Kanayama tracking + PI velocity loops"),
+    )
+}
+DEFAULT_CONTROLLERS = tuple(BUILTIN)
+
+
+def resolve_controller(text: str) -> ControllerSpec:
+    """A built-in name, or ``[label=]path`` of a training run; fails listing valid choices."""
+    if text in BUILTIN:
+        return BUILTIN[text]
+    label, _, path = text.rpartition("=") if "=" in text else ("", "", text)
+    run = Path(path)
+    if not run.exists():
+        raise ValueError(
+            f"unknown controller {text!r}: not a built-in ({', '.join(BUILTIN)}) and no such "
+            "path (a training run folder of `wmrf train`)"
+        )
+    cfg_path = run / "config.json"
+    model = run / "best" / "model.zip"
+    for p in (cfg_path, model):
+        if not p.is_file():
+            raise ValueError(f"controller {text!r}: unreadable model, missing {p}")
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"controller {text!r}: unreadable {cfg_path}: {e}") from None
+    import zipfile
+
+    if not zipfile.is_zipfile(model):
+        raise ValueError(f"controller {text!r}: unreadable model, {model} is not a zip archive")
+    if cfg.get("agent", "leader") != "leader":
+        raise ValueError(
+            f"controller {text!r}: only leader policies can be benchmarked, "
+            f"got agent={cfg.get('agent')!r}"
+        )
+    _check_training_env(text, cfg)
+    mode, base = str(cfg.get("mode", "model")), run.resolve().name
+    name = label or (base if base.startswith(mode) else f"{mode}_{base}")
+    if not _NAME.match(name):
+        raise ValueError(f"controller label must match {_NAME.pattern}, got {name!r}")
+    return ControllerSpec(
+        name, "model", {"path": str(run.resolve())}, f"{cfg.get('mode')} {cfg.get('algo')}"
+    )
+
+
+def _check_training_env(text: str, cfg: dict) -> None:
+    """The run's leader must act as the suites' leader does (torque mode, same step)."""
+    from training.config import TrainConfig
+    from wmrf_env._validation import from_mapping
+    from wmrf_env.bench.suites import COMMON
+
+    try:
+        env = from_mapping(TrainConfig, cfg, where="training config").env_config()
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"controller {text!r}: invalid training config: {e}") from None
+    if env.leader_action != COMMON["leader_action"] or not np.isclose(
+        env.resolved_step_dt, COMMON["step_dt"]
+    ):
+        raise ValueError(
+            f"controller {text!r} was trained with leader_action={env.leader_action!r}, "
+            f"step_dt={env.resolved_step_dt}; the suites run leader_action="
+            f"{COMMON['leader_action']!r}, step_dt={COMMON['step_dt']}"
+        )
+
+
+class Agent:
+    """What acts in one cell: ``reset``, ``act`` and optional diagnostics."""
+
+    def reset(self) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def act(self, state: np.ndarray, follower_view: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Normalised actions ``(B, 2 (1 + n))`` in agent order."""
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def estimate(self) -> np.ndarray | None:
+        """The leader's disturbance estimate ``F^`` (B, 2) N, or None."""
+        return None
+
+    def qp_records(self, B: int) -> list[tuple[list[float], int]] | None:
+        """Per episode: (QP wall times in s, fallback count), or None without QPs."""
+        return None
+
+
+def _flat(acts: dict, agents) -> np.ndarray:
+    return np.concatenate([acts[a] for a in agents], axis=-1)
+
+
+class ReferenceAgent(Agent):
+    def __init__(self, cfg, options: dict, batch: int) -> None:
+        import dataclasses
+
+        from baselines.atsmc import ATSMCConfig
+        from baselines.mpc import MPCConfig
+        from baselines.policy import ReferencePolicy
+
+        atsmc = dict(options.get("atsmc", {}))
+        if options.get("limits"):
+            atsmc["u_max"] = tuple(cfg.u_max)
+        self.policy = ReferencePolicy(
+            cfg,
+            MPCConfig(**options.get("mpc", {})),
+            dataclasses.replace(ATSMCConfig(), **atsmc),
+            compensation=options.get("compensation", True),
+            batch=batch,
+            follower_mpc=(
+                MPCConfig(**options["follower_mpc"]) if "follower_mpc" in options else None
+            ),
+        )
+        self.n = cfg.n_followers
+        self.has_estimate = options.get("compensation", True) and cfg.leader_action == "torque"
+
+    def reset(self) -> None:
+        self.policy.reset()
+        self.policy.ctrl.leader_mpc.diagnostics.clear()
+        if self.policy.ctrl.follower_mpc is not None:
+            self.policy.ctrl.follower_mpc.diagnostics.clear()
+
+    def reference_actions(self, state, follower_view) -> np.ndarray:
+        p = self.policy
+        out = p.physical(state, follower_view)
+        acts = {"leader_0": p.lscale.to_normalized(out[:, 0])}
+        for i in range(self.n):
+            acts[f"follower_{i}"] = p.fscale.to_normalized(out[:, 1 + i])
+        return _flat(acts, p.agents)
+
+    def act(self, state, follower_view, obs):
+        return self.reference_actions(state, follower_view)
+
+    def estimate(self):
+        if not self.has_estimate:
+            return None
+        return self.policy.tstate.F_hat[:, 0].copy()
+
+    def qp_records(self, B):
+        ctrl = self.policy.ctrl
+        ld = ctrl.leader_mpc.diagnostics
+        out = []
+        for b in range(B):
+            sub = ld.subset(b, B)
+            times = list(sub.wall_time)
+            fb = sum(1 for f in sub.fallback if f)
+            if ctrl.follower_mpc is not None:
+                fd = ctrl.follower_mpc.diagnostics
+                n = self.n
+                for i in range(n):
+                    fs = fd.subset(b * n + i, B * n)
+                    times += fs.wall_time
+                    fb += sum(1 for f in fs.fallback if f)
+            out.append((times, fb))
+        return out
+
+
+class ClassicalAgent(Agent):
+    def __init__(self, cfg, options: dict, batch: int) -> None:
+        from baselines.classical import ClassicalConfig, ClassicalPolicy
+
+        self.policy = ClassicalPolicy(cfg, ClassicalConfig(**options), batch=batch)
+        self.n = cfg.n_followers
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, state, follower_view, obs):
+        p = self.policy
+        out = p.physical(state, follower_view)
+        parts = [p.lscale.to_normalized(out[:, 0])]
+        parts += [p.fscale.to_normalized(out[:, 1 + i]) for i in range(self.n)]
+        return np.concatenate(parts, axis=-1)
+
+
+class ModelAgent(ReferenceAgent):
+    """A trained leader policy (residual on the reference, or pure); followers: reference."""
+
+    def __init__(self, cfg, options: dict, batch: int) -> None:
+        from training.train import load_controller
+
+        ctrl = load_controller(options["path"], options.get("which", "best"))
+        res = ctrl.residual
+        super().__init__(
+            cfg,
+            {"mpc": res.mpc, "atsmc": res.atsmc, "compensation": res.compensation},
+            batch,
+        )
+        self.ctrl = ctrl
+        self.alpha = float(np.atleast_1d(np.asarray(res.alpha, dtype=float))[0])
+        # pure runs train on the plain env (no reference in the observation)
+        self.observe_reference = res.observe_reference and ctrl.mode != "pure"
+        dim = int(np.prod(ctrl.model.observation_space.shape))
+        want = 12 + (2 if self.observe_reference else 0)
+        if dim != want:
+            raise ValueError(f"model {options['path']}: observation size {dim}, expected {want}")
+
+    def act(self, state, follower_view, obs):
+        a = self.reference_actions(state, follower_view)
+        lo = np.asarray(obs[:, :12], dtype=np.float32)
+        if self.observe_reference:
+            lo = np.concatenate([lo, np.clip(a[:, :2], -1, 1).astype(np.float32)], axis=1)
+        r = self.ctrl.act(lo)
+        if self.ctrl.mode == "pure":
+            a[:, :2] = np.clip(r, -1.0, 1.0)
+        else:
+            a[:, :2] = np.clip(a[:, :2] + self.alpha * r, -1.0, 1.0)
+        return a
+
+
+def build(spec: ControllerSpec, cfg, batch: int) -> Agent:
+    """The :class:`Agent` of ``spec`` for env config ``cfg`` and ``batch`` episodes."""
+    if spec.kind == "reference":
+        return ReferenceAgent(cfg, spec.options, batch)
+    if spec.kind == "classical":
+        return ClassicalAgent(cfg, spec.options, batch)
+    if spec.kind == "model":
+        return ModelAgent(cfg, spec.options, batch)
+    raise ValueError(f"controller kind must be one of {KINDS}, got {spec.kind!r}")

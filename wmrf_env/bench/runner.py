@@ -1,0 +1,262 @@
+"""Running one benchmark cell (a controller on a scenario's seeds) and planning cells.
+
+A cell runs every seed of its scenario as one batch of :class:`~wmrf_env.vector.FormationVectorEnv`
+envs (so its result does not depend on where it runs) and returns a JSON-able dict.
+:func:`run_cell` never raises: a controller that raises fails the whole cell (``status =
+"error"``, every episode ``failed``); one that diverges or returns non-finite actions fails
+that episode only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+import traceback
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from wmrf_env.bench.controllers import ControllerSpec, build
+from wmrf_env.bench.metrics import episode_metrics, floor_failure
+from wmrf_env.bench.suites import Scenario, get_suite, suite_hash
+
+
+@dataclass(frozen=True)
+class Cell:
+    suite: str  # suite id, e.g. "standard-v1"
+    scenario: str
+    controller: ControllerSpec
+    seeds: tuple
+    seconds: float
+    key: str = ""
+
+    @property
+    def file_name(self) -> str:
+        return f"{self.controller.name}__{self.scenario}.json"
+
+
+def make_cell(suite, scenario: Scenario, spec: ControllerSpec, seeds, seconds) -> Cell:
+    """A cell with its resume key: a hash of everything that determines its result."""
+    from wmrf_env import __version__
+
+    material = {
+        "suite": suite.id,
+        "suite_hash": suite_hash(suite),
+        "scenario": scenario.name,
+        "controller": spec.fingerprint(),
+        "seeds": list(seeds),
+        "seconds": float(seconds),
+        "package": __version__,
+    }
+    key = hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
+    return Cell(suite.id, scenario.name, spec, tuple(seeds), float(seconds), key)
+
+
+class Measurement:
+    """What the controllers read: the true state plus sensor noise; the followers' copy of
+    the leader ``comm_delay`` old.
+
+    Noise (std ``state_noise`` on ``[x, y]``, ``theta`` and ``[v, w]`` of every robot) is
+    drawn from one Generator per episode, seeded from the episode seed, so a cell is
+    reproducible. The delayed leader is the measured leader state ``D = comm_delay / step_dt``
+    steps earlier (the first measurement until ``D`` steps have passed).
+    """
+
+    def __init__(self, scenario: Scenario, cfg, seeds) -> None:
+        R = 1 + cfg.n_followers
+        sp, sh, sv = scenario.state_noise
+        self.sigma = np.tile([sp, sp, sh, sv, sv], R)
+        self.cols = (6 * np.arange(R)[:, None] + np.array([0, 1, 2, 4, 5])).ravel()
+        self.noisy = bool(np.any(self.sigma > 0))
+        self.rngs = [np.random.default_rng([int(s), 0x5E45]) for s in seeds]
+        self.D = int(round(scenario.comm_delay / cfg.resolved_step_dt))
+        self.buf: deque = deque(maxlen=self.D + 1)
+
+    def __call__(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m = state
+        if self.noisy:
+            m = state.copy()
+            noise = np.stack([g.normal(0.0, 1.0, self.cols.size) for g in self.rngs])
+            m[:, self.cols] += noise * self.sigma
+        if not self.D:
+            return m, m
+        self.buf.append(m[:, 0:6].copy())
+        fv = m.copy()
+        fv[:, 0:6] = self.buf[0]
+        return m, fv
+
+
+def _simulate(cell: Cell) -> tuple[list[dict], dict]:
+    from wmrf_env.formation import formation_to_pose
+    from wmrf_env.vector import FormationVectorEnv
+
+    suite = get_suite(cell.suite)
+    sc = suite.scenario(cell.scenario)
+    cfg = sc.env_config(cell.seconds)
+    seeds = list(cell.seeds)
+    B, n, K = len(seeds), cfg.n_followers, cfg.max_steps
+    R = 1 + n
+    venv = FormationVectorEnv(B, view="formation", autoreset_mode="next_step", config=cfg)
+    obs, _ = venv.reset(seed=seeds)
+    agent = build(cell.controller, cfg, B)
+    agent.reset()
+    meas = Measurement(sc, cfg, seeds)
+    eng = venv.task.engine
+    rec = {
+        "e": np.zeros((K, B, 3)),
+        "u": np.zeros((K, B, 2)),
+        "F": np.zeros((K, B, 2)),
+        "F_hat": np.zeros((K, B, 2)),
+        "p": np.zeros((K, B, R, 2)),
+        "vel": np.zeros((K, B, R, 2)),
+        "X": np.zeros((K, B, n, 3)),
+        "pd": np.zeros((K, B, n, 2)),
+    }
+    has_est = True
+    alive = np.ones(B, dtype=bool)
+    failed = np.zeros(B, dtype=bool)
+    reasons = [""] * B
+    length = np.zeros(B, dtype=np.int64)
+    for k in range(K):
+        s_meas, fview = meas(venv.full_state())
+        a = np.array(agent.act(s_meas, fview, obs), dtype=float).reshape(B, 2 * R)
+        bad = alive & ~np.isfinite(a).all(axis=1)
+        for i in np.flatnonzero(bad):
+            reasons[i] = "controller returned non-finite actions"
+        failed |= bad
+        alive &= ~bad
+        a[~np.isfinite(a).all(axis=1)] = 0.0
+        est = agent.estimate()
+        if est is None:
+            has_est = False
+        else:
+            rec["F_hat"][k] = est
+        obs, _, term, trunc, info = venv.step(a)
+        rec["e"][k] = info["tracking_error"]
+        rec["u"][k] = info["applied_input"]
+        rec["F"][k] = info["disturbance"]
+        rec["p"][k, :, 0] = eng.leader[:, 0:2]
+        rec["vel"][k, :, 0] = eng.leader[:, 4:6]
+        if n:
+            rec["p"][k, :, 1:] = eng.followers[..., 0:2]
+            rec["vel"][k, :, 1:] = eng.followers[..., 4:6]
+            rec["X"][k] = eng.formation()
+            d = eng._leader_d()
+            rec["pd"][k] = formation_to_pose(eng.leader[:, None, 0:3], eng.slots, d)[..., 0:2]
+        length[alive] = k + 1
+        newly = alive & term
+        for i in np.flatnonzero(newly):
+            reasons[i] = str(info["termination_reason"][i]) or "terminated"
+        failed |= newly
+        alive &= ~(term | trunc)
+        if not alive.any():
+            break
+    qp = agent.qp_records(B)
+    mpc = cell.controller.kind != "classical"
+    bounds = _bounds(cell)
+    dt = cfg.resolved_step_dt
+    episodes = []
+    for b, seed in enumerate(seeds):
+        L = int(length[b])
+        t = (np.arange(L) + 1) * dt
+        sl = slice(0, L)
+        if L == 0:  # failed before its first step
+            m = floor_failure({}, cfg.max_tracking_error, cell.seconds)
+            m.update(failure_reason=reasons[b], seed=int(seed), steps=0)
+            episodes.append(_jsonable(m))
+            continue
+        m = episode_metrics(
+            t=t,
+            skip=min(sc.skip_seconds, 0.5 * cell.seconds),
+            leader_error=rec["e"][sl, b],
+            u=rec["u"][sl, b],
+            u_max=np.asarray(cfg.u_max),
+            F=rec["F"][sl, b],
+            F_hat=rec["F_hat"][sl, b] if has_est else None,
+            positions=rec["p"][sl, b],
+            desired_positions=rec["pd"][sl, b],
+            velocities=rec["vel"][sl, b],
+            formation=rec["X"][sl, b],
+            slots=eng.slots,
+            bounds=bounds,
+            failed=bool(failed[b]),
+            fail_floor=cfg.max_tracking_error,
+            qp_times=np.asarray(qp[b][0]) if qp and mpc else None,
+            fallbacks=qp[b][1] if qp else 0,
+            seconds=cell.seconds,
+        )
+        m["failure_reason"] = reasons[b]
+        m["seed"] = int(seed)
+        m["steps"] = L
+        episodes.append(_jsonable(m))
+    return episodes, {"n_followers": n, "step_dt": dt}
+
+
+def _bounds(cell: Cell) -> dict:
+    from baselines.mpc import MPCConfig
+
+    c = MPCConfig()
+    return {
+        "v": c.v_bounds,
+        "w": c.w_bounds,
+        "rho": c.rho_bounds,
+        "psi_dev": c.psi_dev_max,
+        "beta": c.beta_bounds,
+    }
+
+
+def _jsonable(m: dict) -> dict:
+    out = {}
+    for k, v in m.items():
+        if isinstance(v, (np.floating, np.integer, np.bool_)):
+            v = v.item()
+        if isinstance(v, float) and not np.isfinite(v):
+            v = None  # JSON has no NaN; None reads back as NaN
+        if isinstance(v, list):
+            v = [None if isinstance(x, float) and not np.isfinite(x) else x for x in v]
+        out[k] = v
+    return out
+
+
+def failed_cell(cell: Cell, error: str, wall: float = 0.0) -> dict:
+    """The record of a cell whose controller raised: every episode failed."""
+    try:
+        floor = get_suite(cell.suite).scenario(cell.scenario).env_config().max_tracking_error
+    except Exception:  # noqa: BLE001 - the suite itself may be what failed
+        floor = 5.0
+    eps = []
+    for seed in cell.seeds:
+        m = floor_failure({}, floor, cell.seconds)
+        m.update(seed=int(seed), steps=0, failure_reason=error.splitlines()[0][:200])
+        eps.append(_jsonable(m))
+    return _record(cell, "error", eps, {}, wall, error)
+
+
+def _record(cell: Cell, status: str, eps, meta, wall, error=None) -> dict:
+    return {
+        "key": cell.key,
+        "suite": cell.suite,
+        "scenario": cell.scenario,
+        "controller": cell.controller.name,
+        "controller_spec": asdict(cell.controller),
+        "seeds": list(cell.seeds),
+        "seconds": cell.seconds,
+        "status": status,
+        "error": error,
+        "meta": meta,
+        "wall_s": round(wall, 3),
+        "episodes": eps,
+    }
+
+
+def run_cell(cell: Cell) -> dict:
+    """Run one cell; never raises (see the module docstring)."""
+    t0 = time.perf_counter()
+    try:
+        eps, meta = _simulate(cell)
+    except Exception as e:  # noqa: BLE001 - a failing controller must not stop the bench
+        tb = traceback.format_exc(limit=4)
+        return failed_cell(cell, f"{type(e).__name__}: {e}\n{tb}", time.perf_counter() - t0)
+    return _record(cell, "ok", eps, meta, time.perf_counter() - t0)

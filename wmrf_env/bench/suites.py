@@ -1,0 +1,275 @@
+"""Named, versioned, frozen scenario suites of ``wmrf bench``.
+
+A suite is a list of scenarios, each a formation-env configuration (a preset plus
+overrides), an episode length, what the controllers' measurements suffer (sensor noise, a
+delayed leader link) and a fixed seed list. Every suite version is frozen: the SHA-256 of its
+canonical JSON (:func:`suite_hash`) is recorded in :data:`FROZEN`, and looking a suite up
+(:func:`get_suite`) fails if its definition no longer matches. Changing a scenario means
+adding a new version (``standard-v2``), never editing ``standard-v1``; results cite
+``<name>-v<version>`` and the hash.
+
+Common to every scenario (:data:`COMMON`): the leader acts in torque mode at 100 Hz
+(``step_dt = 0.01`` s) and its controller owns the inner velocity loop; the MPC period is
+``T = 0.1`` s; followers are kinematic (the paper's setting) and take velocity commands.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from wmrf_env._validation import check_nonnegative, check_positive
+
+COMMON: dict[str, Any] = {"leader_action": "torque", "step_dt": 0.01, "T": 0.1}
+
+HELD_OUT_SEEDS = tuple(range(100_000, 100_010))  # disjoint from training and validation seeds
+SMOKE_SEEDS = (100_000, 100_001, 100_002)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One benchmark scenario: an env configuration, what the controllers measure, seeds."""
+
+    name: str
+    description: str
+    env: dict  # make_config arguments: {"preset": ..., field: value, ...} (COMMON added)
+    seeds: tuple
+    seconds: float = 40.0  # episode length
+    skip_seconds: float = 5.0  # transient excluded from RMSE / max / effort metrics
+    state_noise: tuple = (0.0, 0.0, 0.0)  # std of the measured [position m, heading rad, velocity]
+    comm_delay: float = 0.0  # s, age of the leader state the followers receive
+    deterministic: bool = False  # every seed gives the same episode (one seed suffices)
+    held_out: bool = True  # not the training distribution
+
+    def __post_init__(self) -> None:
+        check_positive("seconds", self.seconds)
+        check_nonnegative("skip_seconds", self.skip_seconds)
+        check_nonnegative("comm_delay", self.comm_delay)
+        if len(self.state_noise) != 3:
+            raise ValueError(f"state_noise must have 3 entries, got {self.state_noise!r}")
+        for i, x in enumerate(self.state_noise):
+            check_nonnegative(f"state_noise[{i}]", x)
+        object.__setattr__(self, "seeds", validate_seeds(self.seeds, f"scenario {self.name!r}"))
+
+    def env_config(self, seconds: float | None = None):
+        """The :class:`~wmrf_env.config.FormationConfig` of this scenario."""
+        from wmrf_env.config import make_config
+
+        kw = dict(self.env)
+        preset = kw.pop("preset", "random")
+        kw = {**COMMON, **kw, "episode_seconds": float(seconds or self.seconds)}
+        return make_config(preset, **kw)
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    version: int
+    description: str
+    scenarios: tuple = field(default_factory=tuple)
+
+    @property
+    def id(self) -> str:
+        return f"{self.name}-v{self.version}"
+
+    def scenario(self, name: str) -> Scenario:
+        for s in self.scenarios:
+            if s.name == name:
+                return s
+        raise ValueError(
+            f"unknown scenario {name!r} in suite {self.id}; valid choices: "
+            f"{', '.join(s.name for s in self.scenarios)}"
+        )
+
+
+def validate_seeds(seeds, where: str = "seeds") -> tuple[int, ...]:
+    """A non-empty tuple of distinct integers >= 0, or ``ValueError`` naming the problem."""
+    if isinstance(seeds, (str, bytes)) or not hasattr(seeds, "__iter__"):
+        raise ValueError(f"{where}: seeds must be a list of integers, got {seeds!r}")
+    out = []
+    for s in seeds:
+        if isinstance(s, bool) or not isinstance(s, int) and not hasattr(s, "__index__"):
+            raise ValueError(f"{where}: seeds must be integers, got {s!r}")
+        s = int(s)
+        if s < 0 or s >= 2**63:
+            raise ValueError(f"{where}: seeds must be in [0, 2**63), got {s}")
+        out.append(s)
+    if not out:
+        raise ValueError(f"{where}: seeds must not be empty")
+    dup = sorted({s for s in out if out.count(s) > 1})
+    if dup:
+        raise ValueError(f"{where}: seeds must be distinct, repeated: {dup}")
+    return tuple(out)
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"a:b"`` (``range(a, b)``) or ``"a,b,c"``; ``ValueError`` on anything else or empty."""
+    try:
+        if ":" in text:
+            a, b = (int(x) for x in text.split(":"))
+            seeds = list(range(a, b))
+        else:
+            seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"seeds must be 'a:b' or 'a,b,c', got {text!r}") from None
+    if not seeds:
+        raise ValueError(f"seeds must not be empty, got {text!r}")
+    return seeds
+
+
+def _standard_v1() -> Suite:
+    S = HELD_OUT_SEEDS
+    bumps = {"bump_amp": (20.0, 40.0), "bump_width": (1.0, 3.0), "n_bumps": (2, 4)}
+    return Suite(
+        "standard",
+        1,
+        "The paper's scenario, the training distribution and eight held-out shifts.",
+        (
+            Scenario(
+                "paper",
+                "Section 4: circle (32), disturbance (33) on the leader, paper initial errors.",
+                {"preset": "paper"},
+                (0,),
+                deterministic=True,
+                held_out=False,
+            ),
+            Scenario(
+                "train",
+                "The training distribution: random friction bumps/sinusoids, random initial.",
+                {"preset": "random"},
+                S,
+                held_out=False,
+            ),
+            Scenario(
+                "bumps_strong",
+                "Stronger and longer bumps: 2-4 per channel, 20-40 N, 1-3 s wide.",
+                {"preset": "random", "disturbance_ranges": bumps},
+                S,
+            ),
+            Scenario(
+                "coulomb_viscous",
+                "Training bumps plus Coulomb (1-3 N) and viscous (0.5-2 N s/m) friction.",
+                {
+                    "preset": "random",
+                    "disturbance_ranges": {"coulomb": (1.0, 3.0), "viscous": (0.5, 2.0)},
+                },
+                S,
+            ),
+            Scenario(
+                "mismatch",
+                "Plant parameters m, J, d off the controllers' model by up to +/-30 %.",
+                {"preset": "random", "param_randomization": 0.3},
+                S,
+            ),
+            Scenario(
+                "sensor_noise",
+                "Gaussian noise on measured states: 2 cm, 0.01 rad, 0.05 m/s (rad/s).",
+                {"preset": "random", "obs_noise": 0.02},
+                S,
+                state_noise=(0.02, 0.01, 0.05),
+            ),
+            Scenario(
+                "figure_eight",
+                "Figure-eight reference instead of the circle.",
+                {"preset": "random", "trajectory": "figure_eight"},
+                S,
+            ),
+            Scenario(
+                "random_smooth",
+                "A seeded random smooth reference path per episode.",
+                {"preset": "random", "trajectory": "random_smooth"},
+                S,
+            ),
+            Scenario(
+                "four_followers",
+                "Four followers (slots 1 m and 2 m to each side).",
+                {"preset": "random", "n_followers": 4},
+                S,
+            ),
+            Scenario(
+                "comm_delay",
+                "The followers receive the leader's state 0.2 s late (two MPC periods).",
+                {"preset": "random"},
+                S,
+                comm_delay=0.2,
+            ),
+        ),
+    )
+
+
+def _smoke_v1() -> Suite:
+    return Suite(
+        "smoke",
+        1,
+        "Three short scenarios on three seeds, for tests and a quick look (not for citing).",
+        (
+            Scenario(
+                "train",
+                "Training distribution, 4 s.",
+                {"preset": "random"},
+                SMOKE_SEEDS,
+                seconds=4.0,
+                skip_seconds=1.0,
+                held_out=False,
+            ),
+            Scenario(
+                "sensor_noise",
+                "Sensor noise, 4 s.",
+                {"preset": "random", "obs_noise": 0.02},
+                SMOKE_SEEDS,
+                seconds=4.0,
+                skip_seconds=1.0,
+                state_noise=(0.02, 0.01, 0.05),
+            ),
+            Scenario(
+                "comm_delay",
+                "Delayed leader link, 4 s.",
+                {"preset": "random"},
+                SMOKE_SEEDS,
+                seconds=4.0,
+                skip_seconds=1.0,
+                comm_delay=0.2,
+            ),
+        ),
+    )
+
+
+SUITES: dict[str, Suite] = {s.id: s for s in (_standard_v1(), _smoke_v1())}
+LATEST: dict[str, str] = {"standard": "standard-v1", "smoke": "smoke-v1"}
+DEFAULT_SUITE = "standard"
+
+# SHA-256 of each suite's canonical JSON, recorded when the version was frozen.
+FROZEN: dict[str, str] = {
+    "standard-v1": "097ece94eb5322128132099a3445f803129c602026d8083e258b59b25752faf4",
+    "smoke-v1": "350b12eaac985e36437190b85f751927057dc71180f5b2bd3d9ec479b684b096",
+}
+
+
+def canonical_json(suite: Suite) -> str:
+    """The suite's definition plus every scenario's resolved env configuration (so a change
+    of a package default that alters a scenario also breaks the freeze)."""
+    data = asdict(suite)
+    data["resolved"] = {s.name: asdict(s.env_config()) for s in suite.scenarios}
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), default=repr)
+
+
+def suite_hash(suite: Suite) -> str:
+    return hashlib.sha256(canonical_json(suite).encode()).hexdigest()
+
+
+def get_suite(name: str) -> Suite:
+    """A suite by ``name`` (latest version) or ``name-vN``; checks it is still frozen."""
+    key = LATEST.get(name, name)
+    if key not in SUITES:
+        choices = sorted(set(LATEST) | set(SUITES))
+        raise ValueError(f"unknown suite {name!r}; valid choices: {', '.join(choices)}")
+    suite = SUITES[key]
+    h = suite_hash(suite)
+    if FROZEN.get(key) != h:
+        raise RuntimeError(
+            f"suite {key} no longer matches its frozen definition (hash {h[:12]} != "
+            f"{str(FROZEN.get(key))[:12]}); add a new version instead of editing a frozen one"
+        )
+    return suite
