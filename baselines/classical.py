@@ -139,7 +139,9 @@ class ClassicalPolicy:
         if not self.torque.any():
             return vc
         n = self.n
-        vel = np.concatenate([s[:, None, 4:6], s[:, 6 : 6 + 6 * n].reshape(-1, n, 6)[..., 4:6]], 1)
+        vel = np.concatenate(
+            [s[:, None, 4:6], s[:, 6 : 6 + 6 * n].reshape(self.batch, n, 6)[..., 4:6]], 1
+        )
         g = self.gains
         err = vc - vel
         kp, ki = np.asarray(g.kp), np.asarray(g.ki)

@@ -159,8 +159,9 @@ def _bench_list() -> str:
     for sid, s in SUITES.items():
         lines.append(f"\n{sid} (sha256 {suite_hash(s)[:16]}): {s.description}")
         for sc in s.scenarios:
-            lines.append(f"  {sc.name:<16} {len(sc.seeds):>3} seeds {sc.seconds:>5.0f} s  "
-                         f"{sc.description}")
+            lines.append(
+                f"  {sc.name:<16} {len(sc.seeds):>3} seeds {sc.seconds:>5.0f} s  {sc.description}"
+            )
     lines.append("\ncontrollers (or a training run folder, optionally label=path):")
     lines += [f"  {k:<18} {v.description}" for k, v in BUILTIN.items()]
     return "\n".join(lines)
@@ -194,7 +195,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             args.address,
             args.workers,
             plots=not args.no_plots,
-            command="wmrf bench " + " ".join(sys.argv[2:] if args.argv is None else args.argv),
+            command=" ".join(["wmrf bench", *(sys.argv[2:] if args.argv is None else args.argv)]),
         )
     except (ValueError, RuntimeError, ImportError) as exc:
         print(f"wmrf bench: {exc}", file=sys.stderr)
@@ -271,9 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--out", default=None, help="output folder (default results/bench/<suite>)")
     pb.add_argument("--backend", default="local", choices=("local", "ray"))
     pb.add_argument("--address", default=None, help="Ray cluster address (default: a local one)")
-    pb.add_argument(
-        "--workers", type=int, default=None, help="parallel cells (default: all cores)"
-    )
+    pb.add_argument("--workers", type=int, default=None, help="parallel cells (default: all cores)")
     pb.add_argument("--no-plots", action="store_true", help="skip summary.png")
     pb.add_argument("--list", action="store_true", help="list suites, scenarios, controllers")
     pb.set_defaults(func=cmd_bench, argv=None)

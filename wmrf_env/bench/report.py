@@ -362,10 +362,18 @@ def plot(result: dict) -> bytes | None:
         else:
             ax.set_ylim(0, 1.05)
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8, ncol=min(len(ctrls), 3), loc="upper left")
-    axes[0].set_title(f"{result['suite']}: IQM and 95 % CI over seeds (failure rate: mean)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(
+        handles,
+        labels,
+        loc="upper center",
+        ncol=min(len(ctrls), 5),
+        fontsize=9,
+        bbox_to_anchor=(0.5, 1.0),
+    )
+    fig.suptitle(f"{result['suite']}: IQM and 95 % CI over seeds (failure rate: mean)", y=0.975)
     axes[-1].set_xticks(x, scen, rotation=30, ha="right")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
     plt.close(fig)
