@@ -152,11 +152,10 @@ class ClassicalPolicy:
         self.integral = np.where(windup, self.integral, self.integral + err * self.dt)
         return np.where(self.torque[None, :, None], u, vc)
 
-    def __call__(self, state: np.ndarray) -> dict[str, np.ndarray]:
-        out = self.physical(state)
-        acts = {"leader_0": self.lscale.to_normalized(out[:, 0])}
-        for i in range(self.n):
-            acts[f"follower_{i}"] = self.fscale.to_normalized(out[:, 1 + i])
-        if self.batch == 1 and np.ndim(state) == 1:
-            acts = {k: v[0] for k, v in acts.items()}
-        return acts
+    def __call__(
+        self, state: np.ndarray, follower_view: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """Normalised actions per agent, as :class:`baselines.policy.ReferencePolicy`."""
+        from baselines.policy import agent_actions
+
+        return agent_actions(self, self.physical(state, follower_view), np.ndim(state) == 1)

@@ -158,15 +158,11 @@ class ReferencePolicy:
             out = np.where(self.torque[None, :, None], self._torque(robots, j), out)
         return out
 
-    def __call__(self, state: np.ndarray) -> dict[str, np.ndarray]:
+    def __call__(
+        self, state: np.ndarray, follower_view: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
         """Normalised actions per agent (float64; (2,) each, or (B, 2) when batched)."""
-        out = self.physical(state)
-        acts = {"leader_0": self.lscale.to_normalized(out[:, 0])}
-        for i in range(self.n):
-            acts[f"follower_{i}"] = self.fscale.to_normalized(out[:, 1 + i])
-        if self.batch == 1 and np.ndim(state) == 1:
-            acts = {k: v[0] for k, v in acts.items()}
-        return acts
+        return agent_actions(self, self.physical(state, follower_view), np.ndim(state) == 1)
 
     def _torque(self, robots: np.ndarray, j: np.ndarray) -> np.ndarray:
         """ATSMC (26) at step ``dt`` on the MPC command ramped over the period (eq. (20))."""
@@ -185,6 +181,17 @@ class ReferencePolicy:
         """Actions concatenated in agent order (for ``FormationEnv`` / ``LeaderTrackingEnv``)."""
         a = self(state)
         return np.concatenate([a[k] for k in self.agents], axis=-1)
+
+
+def agent_actions(policy, out: np.ndarray, unbatched: bool = False) -> dict[str, np.ndarray]:
+    """Physical commands ``(B, 1 + n, 2)`` of ``policy`` as normalised actions per agent
+    (with the policy's ``lscale`` / ``fscale``); ``unbatched`` drops the batch axis of B = 1."""
+    acts = {"leader_0": policy.lscale.to_normalized(out[:, 0])}
+    for i in range(out.shape[1] - 1):
+        acts[f"follower_{i}"] = policy.fscale.to_normalized(out[:, 1 + i])
+    if unbatched and out.shape[0] == 1:
+        acts = {k: v[0] for k, v in acts.items()}
+    return acts
 
 
 def rollout(env, policy: ReferencePolicy, seed: int | None = None, max_steps: int | None = None):

@@ -159,9 +159,9 @@ def _bench_list() -> str:
     for sid, s in SUITES.items():
         lines.append(f"\n{sid} (sha256 {suite_hash(s)[:16]}): {s.description}")
         for sc in s.scenarios:
-            lines.append(
-                f"  {sc.name:<16} {len(sc.seeds):>3} seeds {sc.seconds:>5.0f} s  {sc.description}"
-            )
+            n = len(sc.seeds)
+            seeds = f"{n:>3} seed{'s' if n != 1 else ' '}"
+            lines.append(f"  {sc.name:<16} {seeds} {sc.seconds:>5.0f} s  {sc.description}")
     lines.append("\ncontrollers (or a training run folder, optionally label=path):")
     lines += [f"  {k:<18} {v.description}" for k, v in BUILTIN.items()]
     return "\n".join(lines)

@@ -202,12 +202,7 @@ class ReferenceAgent(Agent):
             self.policy.ctrl.follower_mpc.diagnostics.clear()
 
     def reference_actions(self, state, follower_view) -> np.ndarray:
-        p = self.policy
-        out = p.physical(state, follower_view)
-        acts = {"leader_0": p.lscale.to_normalized(out[:, 0])}
-        for i in range(self.n):
-            acts[f"follower_{i}"] = p.fscale.to_normalized(out[:, 1 + i])
-        return _flat(acts, p.agents)
+        return _flat(self.policy(state, follower_view), self.policy.agents)
 
     def act(self, state, follower_view, obs):
         return self.reference_actions(state, follower_view)
@@ -247,11 +242,7 @@ class ClassicalAgent(Agent):
         self.policy.reset()
 
     def act(self, state, follower_view, obs):
-        p = self.policy
-        out = p.physical(state, follower_view)
-        parts = [p.lscale.to_normalized(out[:, 0])]
-        parts += [p.fscale.to_normalized(out[:, 1 + i]) for i in range(self.n)]
-        return np.concatenate(parts, axis=-1)
+        return _flat(self.policy(state, follower_view), self.policy.agents)
 
 
 class ModelAgent(ReferenceAgent):

@@ -164,7 +164,7 @@ TABLE = (  # (metric, header, scale, statistic)
     ("constraint_violation", "violations (%)", 100.0, "mean"),
     ("saturation", "saturated (%)", 100.0, "mean"),
     ("min_distance", "min distance (m)", 1.0, "min"),
-    ("qp_time_p95", "QP p95 (µs)", 1.0, "iqm"),
+    ("qp_time_p50", "QP p50 / p95 / max (µs)", 1.0, "qp"),
     ("fallbacks", "fallbacks", 1.0, "sum"),
     ("failed", "failures", 1.0, "count"),
 )
@@ -187,7 +187,9 @@ def markdown(result: dict) -> str:
         + ".",
         f"Command: `{result['command']}`",
         "",
-        "Values: interquartile mean (IQM) over seeds [95 % bootstrap CI]; `held_out`: all "
+        "Values: interquartile mean (IQM) over seeds [95 % bootstrap CI] (violations, "
+        "saturation: mean; min distance: minimum; QP times: IQM of the per-episode "
+        "percentiles); `held_out`: all "
         "held-out scenarios pooled, CI stratified by scenario. † fewer than 5 seeds. "
         "Definitions: docs/benchmark.md.",
         "",
@@ -208,11 +210,15 @@ def markdown(result: dict) -> str:
             vals = [_cell(idx.get((c, s, metric)), scale, ci=False) for s in cols]
             lines.append(f"| {c} | " + " | ".join(vals) + " |")
         lines.append("")
+    pooled = len(held) > 1
     lines += [
         "## Failures (diverged or raised / episodes)",
         "",
-        "| controller | " + " | ".join(scen) + " |",
-        "|---" * (len(scen) + 1) + "|",
+        "| controller | "
+        + " | ".join(scen)
+        + (f" | {OVERALL} (rate [CI])" if pooled else "")
+        + " |",
+        "|---" * (len(scen) + 1 + pooled) + "|",
     ]
     for c in ctrls:
         vals = []
@@ -222,8 +228,15 @@ def markdown(result: dict) -> str:
                 vals.append("-")
                 continue
             k = sum(bool(e["failed"]) for e in cell["episodes"])
+            err = " (error)" if cell["status"] == "error" else ""
+            vals.append(f"{k}/{len(cell['episodes'])}{err}")
+        r = idx.get((c, OVERALL, "failed"))
+        if pooled:
             vals.append(
-                f"{k}/{len(cell['episodes'])}" + (" (error)" if cell["status"] == "error" else "")
+                f"{100 * r['mean']:.1f} % [{100 * r['mean_ci95'][0]:.1f}, "
+                f"{100 * r['mean_ci95'][1]:.1f}]"
+                if r and r["n"]
+                else "-"
             )
         lines.append(f"| {c} | " + " | ".join(vals) + " |")
     lines.append("")
@@ -258,6 +271,13 @@ def markdown(result: dict) -> str:
                 fin = v[np.isfinite(v)]
                 if stat == "iqm":
                     vals.append(_cell(r, scale))
+                elif stat == "qp":
+                    qs = [idx.get((c, s, f"qp_time_{q}")) for q in ("p50", "p95", "max")]
+                    vals.append(
+                        " / ".join(_fmt(q["iqm"]) for q in qs)
+                        if all(q and q["n"] for q in qs)
+                        else "-"
+                    )
                 elif stat == "mean":
                     vals.append(_fmt(r["mean"], scale) if r and r["n"] else "-")
                 elif stat == "min":
