@@ -521,3 +521,14 @@ def test_follower_view_equal_to_state_changes_nothing():
                 axis=1,
             )
         )
+
+
+def test_docs_example_adds_a_controller(monkeypatch, capsys):
+    import re
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "benchmark.md").read_text()
+    (block,) = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
+    monkeypatch.setattr(bc, "AGENTS", dict(bc.AGENTS))
+    monkeypatch.setattr(bc, "BUILTIN", dict(bc.BUILTIN))
+    exec(compile(block, "docs/benchmark.md", "exec"), {"__name__": "__docs__"})
+    assert "['hold_still', 'classical'] 6" in capsys.readouterr().out

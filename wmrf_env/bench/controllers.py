@@ -20,8 +20,8 @@ Any other name is read as the path of a training run of ``wmrf train`` (a folder
 ``config.json`` and ``best/model.zip``), optionally ``label=path``; its leader policy acts
 (residual on the reference, or pure) and the followers use the reference.
 
-Adding a controller: add a ``ControllerSpec`` to :data:`BUILTIN` whose ``kind`` is handled in
-:func:`build`, or give a new ``kind`` an :class:`Agent` subclass (see ``docs/benchmark.md``).
+Adding a controller: an :class:`Agent` subclass registered in :data:`AGENTS` under a new
+``kind``, and a ``ControllerSpec`` of that kind in :data:`BUILTIN` (see ``docs/benchmark.md``).
 """
 
 from __future__ import annotations
@@ -34,7 +34,6 @@ from pathlib import Path
 
 import numpy as np
 
-KINDS = ("reference", "classical", "model")
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
@@ -280,12 +279,16 @@ class ModelAgent(ReferenceAgent):
         return a
 
 
+# kind -> Agent class, called as ``cls(env_config, spec.options, batch)``
+AGENTS: dict[str, type[Agent]] = {
+    "reference": ReferenceAgent,
+    "classical": ClassicalAgent,
+    "model": ModelAgent,
+}
+
+
 def build(spec: ControllerSpec, cfg, batch: int) -> Agent:
     """The :class:`Agent` of ``spec`` for env config ``cfg`` and ``batch`` episodes."""
-    if spec.kind == "reference":
-        return ReferenceAgent(cfg, spec.options, batch)
-    if spec.kind == "classical":
-        return ClassicalAgent(cfg, spec.options, batch)
-    if spec.kind == "model":
-        return ModelAgent(cfg, spec.options, batch)
-    raise ValueError(f"controller kind must be one of {KINDS}, got {spec.kind!r}")
+    if spec.kind not in AGENTS:
+        raise ValueError(f"controller kind must be one of {tuple(AGENTS)}, got {spec.kind!r}")
+    return AGENTS[spec.kind](cfg, spec.options, batch)
