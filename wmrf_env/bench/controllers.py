@@ -11,8 +11,10 @@ an :class:`Agent` for one scenario and a batch of episodes. Built-ins (:data:`BU
 ``options`` of a reference: ``mpc`` (every MPC), ``follower_mpc`` (the followers' MPCs, if
 they differ), ``atsmc`` overrides,
 ``compensation`` and ``limits`` (the ATSMC gets the scenario's ``u_max``).
-* ``reference_limits``: paper gains, the ATSMC told the actuator limits ``u_max`` of the
-  scenario, with projection anti-windup of the adaptive estimate;
+* ``reference_limits``: paper gains; the ATSMC knows the scenario's actuator limits ``u_max``
+  and uses projection anti-windup on its adaptive estimate;
+* ``reference_smooth``: ``reference_limits`` plus a 0.05 boundary layer on the ATSMC's
+  switching term (``sat`` for ``sgn``): the reference the residual-RL recipes train on;
 * ``reference_no_comp``: paper gains without the adaptive compensation (``F^ = 0``);
 * ``classical``: Kanayama tracking + PI velocity loops (:mod:`baselines.classical`).
 
@@ -75,6 +77,12 @@ BUILTIN: dict[str, ControllerSpec] = {
             "reference",
             {"atsmc": {"anti_windup": "projection"}, "limits": True},
             "MPC + ATSMC with actuator limits and anti-windup",
+        ),
+        ControllerSpec(
+            "reference_smooth",
+            "reference",
+            {"atsmc": {"anti_windup": "projection", "boundary_layer": 0.05}, "limits": True},
+            "reference_limits + a 0.05 boundary layer (the residual-RL recipes' base)",
         ),
         ControllerSpec(
             "reference_no_comp",
