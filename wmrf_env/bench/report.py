@@ -383,17 +383,20 @@ def plot(result: dict) -> bytes | None:
             ax.set_ylim(0, 1.05)
         ax.grid(True, which="both", alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
+    fig.suptitle(f"{result['suite']}: IQM and 95 % CI over seeds (failure rate: mean)", y=0.995)
+    ncol = min(len(ctrls), 6)
     fig.legend(
         handles,
         labels,
         loc="upper center",
-        ncol=min(len(ctrls), 5),
+        ncol=ncol,
         fontsize=9,
-        bbox_to_anchor=(0.5, 1.0),
+        bbox_to_anchor=(0.5, 0.972),
+        frameon=False,
     )
-    fig.suptitle(f"{result['suite']}: IQM and 95 % CI over seeds (failure rate: mean)", y=0.975)
+    rows = -(-len(ctrls) // ncol)
     axes[-1].set_xticks(x, scen, rotation=30, ha="right")
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.tight_layout(rect=(0, 0, 1, 0.955 - 0.02 * (rows - 1)))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
     plt.close(fig)
