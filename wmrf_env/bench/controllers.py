@@ -28,6 +28,7 @@ Adding a controller: an :class:`Agent` subclass registered in :data:`AGENTS` und
 
 from __future__ import annotations
 
+import abc
 import hashlib
 import json
 import re
@@ -155,15 +156,16 @@ def _check_training_env(text: str, cfg: dict) -> None:
         )
 
 
-class Agent:
+class Agent(abc.ABC):
     """What acts in one cell: ``reset``, ``act`` and optional diagnostics."""
 
-    def reset(self) -> None:  # pragma: no cover - interface
-        raise NotImplementedError
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Start the batch of episodes."""
 
+    @abc.abstractmethod
     def act(self, state: np.ndarray, follower_view: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Normalised actions ``(B, 2 (1 + n))`` in agent order."""
-        raise NotImplementedError  # pragma: no cover - interface
 
     def estimate(self) -> np.ndarray | None:
         """The leader's disturbance estimate ``F^`` (B, 2) N, or None."""
