@@ -83,7 +83,11 @@ def run_ray(
             kw["address"] = address
         elif workers:
             kw["num_cpus"] = int(workers)
-        ray.init(**kw)
+        try:
+            ray.init(**kw)
+        except Exception as e:  # noqa: BLE001 - ConnectionError, TimeoutError, RuntimeError...
+            where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+            raise RuntimeError(f"could not start or reach {where}: {type(e).__name__}: {e}") from e
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(run_cell)
         futs = {task.remote(c): c for c in cells}
