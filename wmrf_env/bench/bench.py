@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import math
 import os
 import sys
 import time
@@ -24,15 +23,15 @@ from pathlib import Path
 from wmrf_env.bench import report
 from wmrf_env.bench.backends import BACKENDS, run_local, run_ray
 from wmrf_env.bench.controllers import DEFAULT_CONTROLLERS, resolve_controller
-from wmrf_env.bench.runner import Cell, make_cell
+from wmrf_env.bench.runner import Cell, jsonable, make_cell
 from wmrf_env.bench.suites import DEFAULT_SUITE, get_suite, suite_hash, validate_seeds
 
 
 class Progress:
     """Cells done / total with elapsed time and ETA; redraws one line on a terminal."""
 
-    def __init__(self, total: int, skipped: int, workers: int, stream=None) -> None:
-        self.total, self.done, self.workers = total, skipped, max(workers, 1)
+    def __init__(self, total: int, skipped: int, stream=None) -> None:
+        self.total, self.done = total, skipped
         self.stream = stream if stream is not None else sys.stderr
         self.t0 = time.perf_counter()
         self.ran = 0
@@ -130,6 +129,7 @@ def run_bench(
     cell_dir = out / "cells"
     cell_dir.mkdir(parents=True, exist_ok=True)
     finished: dict[str, dict] = {}
+    by_key = {c.key: c for c in cells}
     todo: list[Cell] = []
     for c in cells:
         f = cell_dir / c.file_name
@@ -150,11 +150,11 @@ def run_bench(
             f"wmrf bench {suite_obj.id}: {len(cells)} cells ({len(cells) - len(todo)} done "
             f"before, {len(todo)} to run) on {backend} with {nw} worker(s) -> {out}\n"
         )
-    bar = Progress(len(cells), len(cells) - len(todo), nw, stream) if progress else None
+    bar = Progress(len(cells), len(cells) - len(todo), stream) if progress else None
 
     def on_result(res: dict) -> None:
         atomic_write(
-            cell_dir / f"{res['controller']}__{res['scenario']}.json",
+            cell_dir / by_key[res["key"]].file_name,
             json.dumps(res, indent=1, sort_keys=True),
         )
         finished[res["key"]] = res
@@ -192,7 +192,7 @@ def run_bench(
         "aggregates": rows,
         "cells": ordered,
     }
-    result = _clean(result)
+    result = jsonable(result)
     atomic_write(
         out / "results.json", json.dumps(result, indent=1, sort_keys=True, allow_nan=False)
     )
@@ -206,17 +206,6 @@ def run_bench(
         elif progress:
             stream.write("no summary.png: matplotlib is missing (pip install 'wmrf-env[plot]')\n")
     return result
-
-
-def _clean(x):
-    """JSON-ready copy: non-finite floats become None (read back as NaN), tuples lists."""
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def _version() -> str:

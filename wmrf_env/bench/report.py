@@ -262,12 +262,7 @@ def markdown(result: dict) -> str:
             vals = []
             for metric, _, scale, stat in TABLE:
                 r = idx.get((c, s, metric))
-                v = np.array(
-                    [
-                        np.nan if e.get(metric) is None else float(e[metric])
-                        for e in cell["episodes"]
-                    ]
-                )
+                v = _values(cell, metric)
                 fin = v[np.isfinite(v)]
                 if stat == "iqm":
                     vals.append(_cell(r, scale))

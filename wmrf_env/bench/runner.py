@@ -154,8 +154,7 @@ def _simulate(cell: Cell) -> tuple[list[dict], dict]:
         if not alive.any():
             break
     qp = agent.qp_records(B)
-    mpc = cell.controller.kind != "classical"
-    bounds = _bounds(cell)
+    bounds = _mpc_bounds()
     dt = cfg.resolved_step_dt
     episodes = []
     for b, seed in enumerate(seeds):
@@ -165,7 +164,7 @@ def _simulate(cell: Cell) -> tuple[list[dict], dict]:
         if L == 0:  # failed before its first step
             m = floor_failure({}, cfg.max_tracking_error, cell.seconds)
             m.update(failure_reason=reasons[b], seed=int(seed), steps=0)
-            episodes.append(_jsonable(m))
+            episodes.append(jsonable(m))
             continue
         m = episode_metrics(
             t=t,
@@ -183,18 +182,19 @@ def _simulate(cell: Cell) -> tuple[list[dict], dict]:
             bounds=bounds,
             failed=bool(failed[b]),
             fail_floor=cfg.max_tracking_error,
-            qp_times=np.asarray(qp[b][0]) if qp and mpc else None,
+            qp_times=np.asarray(qp[b][0]) if qp else None,
             fallbacks=qp[b][1] if qp else 0,
             seconds=cell.seconds,
         )
         m["failure_reason"] = reasons[b]
         m["seed"] = int(seed)
         m["steps"] = L
-        episodes.append(_jsonable(m))
+        episodes.append(jsonable(m))
     return episodes, {"n_followers": n, "step_dt": dt}
 
 
-def _bounds(cell: Cell) -> dict:
+def _mpc_bounds() -> dict:
+    """The MPC's input box (15) and output box (18), for ``constraint_violation``."""
     from baselines.mpc import MPCConfig
 
     c = MPCConfig()
@@ -207,17 +207,18 @@ def _bounds(cell: Cell) -> dict:
     }
 
 
-def _jsonable(m: dict) -> dict:
-    out = {}
-    for k, v in m.items():
-        if isinstance(v, (np.floating, np.integer, np.bool_)):
-            v = v.item()
-        if isinstance(v, float) and not np.isfinite(v):
-            v = None  # JSON has no NaN; None reads back as NaN
-        if isinstance(v, list):
-            v = [None if isinstance(x, float) and not np.isfinite(x) else x for x in v]
-        out[k] = v
-    return out
+def jsonable(x):
+    """A JSON-ready copy: numpy scalars to Python, non-finite floats to None (JSON has no
+    NaN; None reads back as NaN), tuples to lists; recursively."""
+    if isinstance(x, dict):
+        return {k: jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        x = x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
 
 
 def failed_cell(cell: Cell, error: str, wall: float = 0.0) -> dict:
@@ -230,7 +231,7 @@ def failed_cell(cell: Cell, error: str, wall: float = 0.0) -> dict:
     for seed in cell.seeds:
         m = floor_failure({}, floor, cell.seconds)
         m.update(seed=int(seed), steps=0, failure_reason=error.splitlines()[0][:200])
-        eps.append(_jsonable(m))
+        eps.append(jsonable(m))
     return _record(cell, "error", eps, {}, wall, error)
 
 
