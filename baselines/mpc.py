@@ -49,8 +49,11 @@ Constraint rows (OSQP ``l <= A x <= u``)::
 from __future__ import annotations
 
 import time
+from abc import ABC, abstractmethod
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 import osqp
@@ -80,8 +83,10 @@ STATUS_NAMES = {
     10: "sigint",
     11: "unsolved",
 }
+STATUS_SOLVED, STATUS_UNSOLVED = 1, 11
 #: Statuses whose primal solution is used (checked finite, then projected onto the input box).
 ACCEPTED_STATUSES = frozenset({1, 2})
+_ACCEPTED = np.array(sorted(ACCEPTED_STATUSES))
 #: Status recorded when OSQP raised during update/solve (e.g. invalid bounds).
 STATUS_EXCEPTION = -1
 STATUS_NAMES[STATUS_EXCEPTION] = "solver_exception"
@@ -193,8 +198,7 @@ class Condenser:
         j = np.arange(1, Np + 1)[:, None]
         i = np.arange(Nc)[None, :]
         k = j - 1 - i
-        self._mask = (k >= 0).astype(float)[:, :, None, None, None]
-        self._k = np.clip(k, 0, None)
+        self.block_mask = (k >= 0).astype(float)  # (Np, Nc): 1 where Psi[j, i] may be nonzero
         # Gather map: Psi[3j + r, 2i + c] = M[j-1-i, r, c] (flat index into M of one QP,
         # laid out (k, r, c)), or the trailing zero for i >= j.
         jj, rr, ii, cc = np.meshgrid(
@@ -336,21 +340,146 @@ class MPCDiagnostics:
         return out
 
 
-class OSQPBackend:
+class ConstraintMatrix:
+    """The constraint matrix ``A`` of Q QPs (rows as in the module docstring), fixed pattern.
+
+    ``rows``, ``cols``, ``vals0`` list its structural non-zeros ("list order"); ``dense0`` is
+    the dense matrix with the ``Psi`` blocks zero. Only the two ``Psi`` blocks of the follower's
+    soft output rows (18) change from period to period; :meth:`values` (sparse, for OSQP) and
+    :meth:`dense` (for DAQP) fill them into per-controller buffers made on first use.
+    """
+
+    def __init__(self, condense: Condenser, soft: bool, Q: int) -> None:
+        nz, ny = 2 * condense.Nc, 3 * condense.Np
+        self.nz, self.ny, self.soft, self.Q = nz, ny, soft, Q
+        self.nvar = nz + (1 if soft else 0)
+        # Row blocks: du box, input box, and (follower) the soft output bounds.
+        self.du_rows, self.u_rows = slice(0, nz), slice(nz, 2 * nz)
+        self.ylo_rows = slice(2 * nz, 2 * nz + ny)
+        self.yhi_rows = slice(2 * nz + ny, 2 * nz + 2 * ny)
+        Ibar = condense.Ibar
+        rows, cols, vals = [np.arange(nz)], [np.arange(nz)], [np.ones(nz)]
+        ti, tj = np.nonzero(Ibar)
+        rows.append(nz + ti)
+        cols.append(tj)
+        vals.append(Ibar[ti, tj])
+        n_rows = 2 * nz
+        if soft:
+            pi_, pj_ = np.nonzero(np.kron(condense.block_mask, np.ones((3, 2))))
+            self._psi_idx = (pi_, pj_)
+            # Offsets of the two Psi blocks in list order (du box, Ibar, Psi, slack col, Psi, ...).
+            self._psi_off = (nz + ti.size, nz + ti.size + pi_.size + ny)
+            for base, sign in ((n_rows, 1.0), (n_rows + ny, -1.0)):
+                rows += [base + pi_, base + np.arange(ny)]
+                cols += [pj_, np.full(ny, nz)]
+                vals += [np.zeros(pi_.size), np.full(ny, sign)]
+            rows.append(np.array([n_rows + 2 * ny]))
+            cols.append(np.array([nz]))
+            vals.append(np.ones(1))
+            n_rows += 2 * ny + 1
+        self.rows, self.cols = np.concatenate(rows), np.concatenate(cols)
+        self.vals0 = np.concatenate(vals)
+        self.n_rows = n_rows
+        self.dense0 = np.zeros((n_rows, self.nvar))
+        self.dense0[self.rows, self.cols] = self.vals0
+        self._vals: np.ndarray | None = None
+        self._dense: np.ndarray | None = None
+
+    def values(self, Psi: np.ndarray) -> np.ndarray | None:
+        """Non-zeros of every QP's ``A`` in list order (Q, nnz); None: ``A`` is constant."""
+        if not self.soft:
+            return None
+        if self._vals is None:
+            self._vals = np.tile(self.vals0, (self.Q, 1))
+        psi_vals = Psi[:, self._psi_idx[0], self._psi_idx[1]]
+        npsi = psi_vals.shape[1]
+        o1, o2 = self._psi_off
+        self._vals[:, o1 : o1 + npsi] = psi_vals
+        self._vals[:, o2 : o2 + npsi] = psi_vals
+        return self._vals
+
+    def dense(self, Psi: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Every QP's dense ``A`` (Q, n_rows, nvar), up to date for QPs ``rows``."""
+        if not self.soft:
+            return np.broadcast_to(self.dense0, (self.Q,) + self.dense0.shape)
+        if self._dense is None:
+            self._dense = np.tile(self.dense0, (self.Q, 1, 1))
+        self._dense[rows, self.ylo_rows, : self.nz] = Psi[rows]
+        self._dense[rows, self.yhi_rows, : self.nz] = Psi[rows]
+        return self._dense
+
+
+@dataclass
+class QP:
+    """The Q condensed QPs of one period: ``min 1/2 x' P x + q' x`` s.t. ``l <= A x <= u``.
+
+    ``x = [dU (, eps)]``; ``P`` (Q, nvar, nvar), ``q`` (Q, nvar), ``l``/``u`` (Q, n_rows).
+    ``rows`` are the QPs to solve. ``A`` is the constraint matrix with the current ``Psi``
+    (Q, 3Np, 2Nc); a backend reads it as ``A_values`` or ``A_dense``, built on first access.
+    The arrays are the controller's buffers: valid until its next period.
+    """
+
+    P: np.ndarray
+    q: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    rows: np.ndarray
+    Psi: np.ndarray
+    A: ConstraintMatrix
+
+    @cached_property
+    def A_values(self) -> np.ndarray | None:
+        """Non-zeros of ``A`` in ``A.rows``/``A.cols`` order (Q, nnz); None if constant."""
+        return self.A.values(self.Psi)
+
+    @cached_property
+    def A_dense(self) -> np.ndarray:
+        """Dense ``A`` (Q, n_rows, nvar); only the QPs ``rows`` are guaranteed current."""
+        return self.A.dense(self.Psi, self.rows)
+
+
+class QPResult(NamedTuple):
+    """Solutions of ``n`` QPs: ``x`` (n, nvar; NaN where none), the rest (n,)."""
+
+    x: np.ndarray
+    status: np.ndarray  # keys of STATUS_NAMES
+    iterations: np.ndarray
+    solve_time: np.ndarray  # s, the solver's own time
+    wall_time: np.ndarray  # s, update + solve through Python
+
+    @classmethod
+    def empty(cls, n: int, nvar: int) -> QPResult:
+        z = np.zeros(n, dtype=np.int64)
+        return cls(np.full((n, nvar), np.nan), z, z.copy(), np.zeros(n), np.zeros(n))
+
+    def put(self, rows: np.ndarray, other: QPResult) -> None:
+        """Write ``other`` (one entry per row of ``rows``) into rows ``rows``."""
+        for mine, theirs in zip(self, other):
+            mine[rows] = theirs
+
+
+class QPBackend(ABC):
+    """A QP solver for the Q QPs of one controller, built once as ``cls(A, Q, config)``."""
+
+    @abstractmethod
+    def solve(self, qp: QP) -> QPResult:
+        """Solve QPs ``qp.rows``; one result per row, in that order."""
+
+
+class OSQPBackend(QPBackend):
     """One OSQP instance per QP, built once (fixed sparsity), updated every period."""
 
-    def __init__(self, nz: int, soft: bool, A_rows, A_cols, A_vals0, n_rows: int, Q: int, cfg):
-        self.nz, self.soft, self.Q = nz, soft, Q
-        nvar = nz + (1 if soft else 0)
-        iu, ju = np.triu_indices(nz)
-        prow, pcol = iu, ju
-        if soft:
+    def __init__(self, A: ConstraintMatrix, Q: int, cfg: MPCConfig) -> None:
+        nz, nvar = A.nz, A.nvar
+        self.nvar = nvar
+        prow, pcol = np.triu_indices(nz)
+        if A.soft:
             prow = np.append(prow, nz)
             pcol = np.append(pcol, nz)
         P, self._P_perm = _pattern(prow, pcol, (nvar, nvar))
         self._pidx = (prow, pcol)  # upper triangle (and the slack diagonal), list order
-        A, self._A_perm = _pattern(A_rows, A_cols, (n_rows, nvar))
-        A.data = A_vals0[self._A_perm]
+        Am, self._A_perm = _pattern(A.rows, A.cols, (A.n_rows, nvar))
+        Am.data = A.vals0[self._A_perm]
         P.data = np.ones_like(P.data)
         settings = dict(
             verbose=False,
@@ -363,96 +492,104 @@ class OSQPBackend:
         )
         if cfg.time_limit > 0.0:
             settings["time_limit"] = cfg.time_limit
+        ones = np.ones(A.n_rows)
         self.solvers = []
         for _ in range(Q):
             s = osqp.OSQP()
             # each instance gets its own matrices: OSQP may keep and scale the data it is given
-            s.setup(
-                P.copy(), np.zeros(nvar), A.copy(), -np.ones(n_rows), np.ones(n_rows), **settings
-            )
+            s.setup(P.copy(), np.zeros(nvar), Am.copy(), -ones, ones, **settings)
             self.solvers.append(s)
 
-    def solve(self, H, q, A_vals, A_dense, lo, hi, rows):
-        """Solve QPs ``rows``; returns ``(x (Q, nvar), status, iters, solve_time, wall)``
-        (rows not solved hold NaN / zeros)."""
-        Q = self.Q
+    def solve(self, qp: QP) -> QPResult:
         # C order: OSQP reads the raw buffer of each row (a strided row gives garbage)
-        Px = np.ascontiguousarray(H[:, self._pidx[0], self._pidx[1]][:, self._P_perm])
-        q = np.ascontiguousarray(q)
-        out = np.full((Q, q.shape[1]), np.nan)
-        status = np.zeros(Q, dtype=np.int64)
-        iters = np.zeros(Q, dtype=np.int64)
-        stime = np.zeros(Q)
-        wall = np.zeros(Q)
-        for i in rows:
+        Px = np.ascontiguousarray(qp.P[:, self._pidx[0], self._pidx[1]][:, self._P_perm])
+        q = np.ascontiguousarray(qp.q)
+        A_vals = qp.A_values  # None: A unchanged since setup
+        res = QPResult.empty(len(qp.rows), self.nvar)
+        for r, i in enumerate(qp.rows):
             s = self.solvers[i]
             t0 = time.perf_counter()
             try:
                 if A_vals is None:
-                    s.update(Px=Px[i], q=q[i], l=lo[i], u=hi[i])
+                    s.update(Px=Px[i], q=q[i], l=qp.l[i], u=qp.u[i])
                 else:
-                    s.update(Px=Px[i], Ax=A_vals[i][self._A_perm], q=q[i], l=lo[i], u=hi[i])
-                res = s.solve(raise_error=False)
-                status[i] = int(res.info.status_val)
-                if res.x is not None:
-                    out[i] = res.x
-                iters[i], stime[i] = int(res.info.iter), float(res.info.run_time)
+                    s.update(Px=Px[i], Ax=A_vals[i][self._A_perm], q=q[i], l=qp.l[i], u=qp.u[i])
+                out = s.solve(raise_error=False)
+                res.status[r] = int(out.info.status_val)
+                if out.x is not None:
+                    res.x[r] = out.x
+                res.iterations[r] = int(out.info.iter)
+                res.solve_time[r] = float(out.info.run_time)
             except Exception:  # OSQP raises on invalid data (e.g. l > u); a failed solve
-                status[i] = STATUS_EXCEPTION
-            wall[i] = time.perf_counter() - t0
-        return out, status, iters, stime, wall
+                res.status[r] = STATUS_EXCEPTION
+            res.wall_time[r] = time.perf_counter() - t0
+        return res
 
 
-class DAQPBackend:
+class DAQPBackend(QPBackend):
     """Dense dual active-set solves (DAQP), exact up to its tolerances; one call per QP.
 
     The increment box (and ``eps >= 0``) are passed as DAQP's simple bounds, the other rows
     as its general constraints.
     """
 
-    def __init__(self, nz: int, soft: bool, n_rows: int, Q: int, cfg):
+    def __init__(self, A: ConstraintMatrix, Q: int, cfg: MPCConfig) -> None:
         try:
             import daqp
         except ImportError as exc:  # pragma: no cover - daqp is a core dependency
             raise ImportError("solver='daqp' needs the daqp package: pip install daqp") from exc
         self.daqp = daqp
-        self.nz, self.soft, self.Q, self.cfg = nz, soft, Q, cfg
-        nvar = nz + (1 if soft else 0)
-        simple = list(range(nz)) + ([n_rows - 1] if soft else [])
-        general = [r for r in range(nz, n_rows - (1 if soft else 0))]
+        self.max_iter = cfg.max_iter
+        self.nvar = A.nvar
+        n_rows, soft = A.n_rows, A.soft
+        simple = list(range(A.nz)) + ([n_rows - 1] if soft else [])
+        general = list(range(A.nz, n_rows - (1 if soft else 0)))
         self.order = np.array(simple + general)  # DAQP row order -> our rows
-        self.n_general = len(general)
-        self.nvar = nvar
 
-    def solve(self, H, q, A_vals, A_dense, lo, hi, rows):
-        Q, nv = self.Q, self.nvar
-        out = np.full((Q, nv), np.nan)
-        status = np.zeros(Q, dtype=np.int64)
-        iters = np.zeros(Q, dtype=np.int64)
-        stime = np.zeros(Q)
-        wall = np.zeros(Q)
-        gen = self.order[nv:]
+    def solve(self, qp: QP) -> QPResult:
+        rows = qp.rows
+        res = QPResult.empty(len(rows), self.nvar)
+        gen = self.order[self.nvar :]
         # DAQP's row order for all solved QPs at once (each QP's block C-contiguous)
-        A_all = np.ascontiguousarray(A_dense[rows][:, gen])
-        bu_all = np.ascontiguousarray(hi[rows][:, self.order])
-        bl_all = np.ascontiguousarray(lo[rows][:, self.order])
-        H_all = np.ascontiguousarray(H[rows])
-        q_all = np.ascontiguousarray(q[rows])
-        solve, it = self.daqp.solve, self.cfg.max_iter
-        for r, i in enumerate(rows):
+        A_all = np.ascontiguousarray(qp.A_dense[rows][:, gen])
+        bu_all = np.ascontiguousarray(qp.u[rows][:, self.order])
+        bl_all = np.ascontiguousarray(qp.l[rows][:, self.order])
+        H_all = np.ascontiguousarray(qp.P[rows])
+        q_all = np.ascontiguousarray(qp.q[rows])
+        solve, it = self.daqp.solve, self.max_iter
+        for r in range(len(rows)):
             t0 = time.perf_counter()
             try:
                 x, _, flag, info = solve(
                     H_all[r], q_all[r], A_all[r], bu_all[r], bl_all[r], iter_limit=it
                 )
-                status[i] = DAQP_STATUS.get(int(flag), 11)
-                out[i] = x
-                iters[i] = int(info["iterations"])
-                stime[i] = float(info["setup_time"]) + float(info["solve_time"])
+                res.status[r] = DAQP_STATUS.get(int(flag), STATUS_UNSOLVED)
+                res.x[r] = x
+                res.iterations[r] = int(info["iterations"])
+                res.solve_time[r] = float(info["setup_time"]) + float(info["solve_time"])
             except Exception:
-                status[i] = STATUS_EXCEPTION
-            wall[i] = time.perf_counter() - t0
-        return out, status, iters, stime, wall
+                res.status[r] = STATUS_EXCEPTION
+            res.wall_time[r] = time.perf_counter() - t0
+        return res
+
+
+#: The QP backends by ``MPCConfig.solver``.
+BACKENDS: dict[str, type[QPBackend]] = {"osqp": OSQPBackend, "daqp": DAQPBackend}
+
+
+class _Period(NamedTuple):
+    """One period's data of the Q QPs; inputs are deviations from the linearisation input."""
+
+    A_T: np.ndarray  # (Q, 3, 3), the discretised model
+    B_T: np.ndarray  # (Q, 3, 2)
+    w_T: np.ndarray  # (Q, 3)
+    x_err: np.ndarray  # (Q, 3), state error
+    u_prev: np.ndarray  # (Q, 2), previous input
+    u_lo: np.ndarray  # (Q, 2), input box (15)
+    u_hi: np.ndarray  # (Q, 2)
+    u_stop: np.ndarray  # (Q, 2), zero velocity (the safe-stop target)
+    y_lo: np.ndarray | None = None  # (Q, 3), output box (18), follower only
+    y_hi: np.ndarray | None = None  # (Q, 3)
 
 
 class BatchedMPC:
@@ -472,8 +609,8 @@ class BatchedMPC:
         self.config = cfg = config or MPCConfig()
         self.Q = Q
         Np, Nc = cfg.Np, cfg.Nc
-        self.nz = nz = 2 * Nc
-        self.nvar = nz + (1 if self.soft_outputs else 0)
+        self.nz = 2 * Nc
+        self.nvar = self.nz + (1 if self.soft_outputs else 0)
         self.condense = Condenser(Np, Nc)
         self._Qbar = np.kron(np.eye(Np), np.asarray(cfg.Q))
         Qm = np.asarray(cfg.Q)
@@ -483,59 +620,11 @@ class BatchedMPC:
         )
         self._Rbar = np.kron(np.eye(Nc), np.asarray(cfg.R))
         self.diagnostics = MPCDiagnostics()
-        #: set to a list to record every QP as dicts of H, g, A, l, u (for backend tests)
-        self.recorder: list | None = None
-        self._build_structure()
-        if cfg.solver == "osqp":
-            self.backend = OSQPBackend(
-                nz,
-                self.soft_outputs,
-                self._A_rows,
-                self._A_cols,
-                self._A_vals0,
-                self.n_rows,
-                Q,
-                cfg,
-            )
-        else:
-            self.backend = DAQPBackend(nz, self.soft_outputs, self.n_rows, Q, cfg)
+        self.A = ConstraintMatrix(self.condense, self.soft_outputs, Q)
+        self.n_rows = self.A.n_rows
+        self.backend: QPBackend = BACKENDS[cfg.solver](self.A, Q, cfg)
+        self._buffers()
         self.reset()
-
-    @property
-    def _solver(self):
-        """The first OSQP instance (for tests and inspection)."""
-        return self.backend.solvers[0]
-
-    def _build_structure(self) -> None:
-        cfg, nz = self.config, self.nz
-        Ibar = self.condense.Ibar
-        rows, cols, vals = [np.arange(nz)], [np.arange(nz)], [np.ones(nz)]
-        ti, tj = np.nonzero(Ibar)
-        rows.append(nz + ti)
-        cols.append(tj)
-        vals.append(Ibar[ti, tj])
-        n_rows = 2 * nz
-        if self.soft_outputs:
-            ny = 3 * cfg.Np
-            pi_, pj_ = np.nonzero(np.kron(self.condense._mask[:, :, 0, 0, 0], np.ones((3, 2))))
-            self._psi_idx = (pi_, pj_)
-            # Offsets of the two Psi blocks in list order (du box, Ibar, Psi, slack col, Psi, ...).
-            self._psi_off = (nz + ti.size, nz + ti.size + pi_.size + ny)
-            for base, sign in ((n_rows, 1.0), (n_rows + ny, -1.0)):
-                rows += [base + pi_, base + np.arange(ny)]
-                cols += [pj_, np.full(ny, nz)]
-                vals += [np.zeros(pi_.size), np.full(ny, sign)]
-            rows.append(np.array([n_rows + 2 * ny]))
-            cols.append(np.array([nz]))
-            vals.append(np.ones(1))
-            n_rows += 2 * ny + 1
-        self._A_rows = np.concatenate(rows)
-        self._A_cols = np.concatenate(cols)
-        self._A_vals0 = np.concatenate(vals)
-        self.n_rows = n_rows
-        A0 = np.zeros((n_rows, self.nvar))
-        A0[self._A_rows, self._A_cols] = self._A_vals0
-        self._A_dense0 = A0
 
     def reset_rows(self, rows) -> None:
         """Forget plans and inputs of QPs ``rows`` (a new episode of those robots)."""
@@ -555,137 +644,121 @@ class BatchedMPC:
         self.last_slacks = np.zeros(Q)
 
     def _buffers(self) -> None:
-        """Per-call arrays whose constant parts are filled once."""
-        cfg, nz, Q = self.config, self.nz, self.Q
+        """Per-period arrays of the QPs whose constant parts are filled once."""
+        cfg, nz, Q, A = self.config, self.nz, self.Q, self.A
         self._lo = np.empty((Q, self.n_rows))
         self._hi = np.empty((Q, self.n_rows))
         du_max = np.tile(cfg.du_max, cfg.Nc)
-        self._lo[:, :nz], self._hi[:, :nz] = -du_max, du_max
+        self._lo[:, A.du_rows], self._hi[:, A.du_rows] = -du_max, du_max
         if self.soft_outputs:
-            ny = 3 * cfg.Np
-            r0 = 2 * nz
-            self._hi[:, r0 : r0 + ny] = np.inf
-            self._lo[:, r0 + ny : r0 + 2 * ny] = -np.inf
+            self._hi[:, A.ylo_rows] = np.inf
+            self._lo[:, A.yhi_rows] = -np.inf
             self._lo[:, -1], self._hi[:, -1] = 0.0, np.inf
             self._H = np.zeros((Q, nz + 1, nz + 1))
             self._H[:, nz, nz] = 2.0 * cfg.slack_weight
             self._g = np.zeros((Q, nz + 1))
-            self._A_vals = np.tile(self._A_vals0, (Q, 1))
-            self._A_dense = np.tile(self._A_dense0, (Q, 1, 1))
-        else:
-            self._A_dense = np.broadcast_to(self._A_dense0, (Q,) + self._A_dense0.shape)
 
-    def _solve(
-        self,
-        A_T,
-        B_T,
-        w_T,
-        x_err,
-        u_prev_dev,
-        u_lo_dev,
-        u_hi_dev,
-        stop_dev,
-        y_lo=None,
-        y_hi=None,
-        active=None,
-    ) -> np.ndarray:
+    def _solve(self, p: _Period, active=None) -> np.ndarray:
         """Solve the Q QPs of one period; returns the deviation commands ``u~(k)`` (Q, 2).
 
-        Shapes: ``A_T`` (Q, 3, 3), ``B_T`` (Q, 3, 2), ``w_T``/``x_err``/``y_lo``/``y_hi``
-        (Q, 3), the rest (Q, 2). ``active`` (Q,) bool selects the QPs solved this call; the
-        others keep their previous command and plan (and record nothing).
+        ``active`` (Q,) bool selects the QPs solved this call; the others keep their previous
+        command and plan (and record nothing).
         """
-        cfg, nz, Nc, Q = self.config, self.nz, self.config.Nc, self.Q
-        if not hasattr(self, "_lo"):
-            self._buffers()
-        Lam, Psi, Gam = self.condense(A_T, B_T, w_T)
-        xbar = np.concatenate([x_err, u_prev_dev], axis=-1)
+        act = np.ones(self.Q, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        rows = np.flatnonzero(act)
+        qp, free = self._build_qp(p, rows)
+        sol = QPResult.empty(self.Q, self.nvar)
+        if len(rows) and self._use_shortcut(len(rows)):
+            feas, res = self._shortcut(qp)
+            sol.put(rows[feas], res)
+            qp = replace(qp, rows=rows[~feas])
+        if len(qp.rows):
+            sol.put(qp.rows, self.backend.solve(qp))
+        nz = self.nz
+        ok = np.isin(sol.status, _ACCEPTED) & np.all(np.isfinite(sol.x[:, :nz]), axis=1) & act
+        dU = np.where(ok[:, None], sol.x[:, :nz], 0.0)
+        pred = free + (qp.Psi @ dU[..., None])[..., 0]
+        self.last_predictions = pred.reshape(self.Q, self.config.Np, 3)
+        self.last_slacks = (
+            np.where(ok, sol.x[:, nz], 0.0) if self.soft_outputs else np.zeros(self.Q)
+        )
+        du, labels = self._fallbacks(ok, dU, act, p.u_prev, p.u_stop)
+        cmd, moved = self._project(p.u_prev, du, p.u_lo, p.u_hi)
+        self.diagnostics.record(
+            sol.status[rows].tolist(),
+            sol.iterations[rows].tolist(),
+            sol.solve_time[rows].tolist(),
+            sol.wall_time[rows].tolist(),
+            labels[rows].tolist(),
+            moved[rows].tolist(),
+            group=self.Q if active is None else 1,
+        )
+        return np.where(act[:, None], cmd, p.u_prev)
+
+    def _build_qp(self, p: _Period, rows: np.ndarray) -> tuple[QP, np.ndarray]:
+        """The condensed QPs (16)-(18) to solve for QPs ``rows``, and the free response
+        ``Lam xbar + Gam`` (Q, 3Np) of all Q."""
+        cfg, nz, A = self.config, self.nz, self.A
+        Lam, Psi, Gam = self.condense(p.A_T, p.B_T, p.w_T)
+        xbar = np.concatenate([p.x_err, p.u_prev], axis=-1)
         free = (Lam @ xbar[..., None])[..., 0] + Gam  # Y_ref = 0: the references are zero errors
         QPsi = self._Qbar @ Psi if self._qdiag is None else self._qdiag[:, None] * Psi
         PsiT = np.ascontiguousarray(Psi.transpose(0, 2, 1))
         Hz = 2.0 * (PsiT @ QPsi + self._Rbar)
         gz = 2.0 * (QPsi.transpose(0, 2, 1) @ free[..., None])[..., 0]
         lo, hi = self._lo, self._hi
-        lo[:, nz : 2 * nz] = np.tile(u_lo_dev - u_prev_dev, Nc)
-        hi[:, nz : 2 * nz] = np.tile(u_hi_dev - u_prev_dev, Nc)
-        ny, r0 = 3 * cfg.Np, 2 * nz
+        lo[:, A.u_rows] = np.tile(p.u_lo - p.u_prev, cfg.Nc)
+        hi[:, A.u_rows] = np.tile(p.u_hi - p.u_prev, cfg.Nc)
         if self.soft_outputs:
             H, g = self._H, self._g
             H[:, :nz, :nz] = Hz
             g[:, :nz] = gz
-            lo[:, r0 : r0 + ny] = np.tile(y_lo, cfg.Np) - free
-            hi[:, r0 + ny : r0 + 2 * ny] = np.tile(y_hi, cfg.Np) - free
+            lo[:, A.ylo_rows] = np.tile(p.y_lo, cfg.Np) - free
+            hi[:, A.yhi_rows] = np.tile(p.y_hi, cfg.Np) - free
         else:
             H, g = Hz, gz
-        act = np.ones(Q, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        rows = np.flatnonzero(act)
-        nv = self.nvar
-        x = np.full((Q, nv), np.nan)
-        status = np.zeros(Q, dtype=np.int64)
-        iters = np.zeros(Q, dtype=np.int64)
-        stime = np.zeros(Q)
-        wall = np.zeros(Q)
-        to_solver = rows
-        sc = cfg.unconstrained_shortcut
-        if sc == "auto":
-            use_shortcut = cfg.solver == "osqp" or len(rows) >= 8
-        else:
-            use_shortcut = sc == "on"
-        if use_shortcut and len(rows):
-            # The unconstrained minimiser (eps = 0) is the QP's optimum wherever it satisfies
-            # every constraint (convex QP): checked row block by row block, no solver call.
-            t0 = time.perf_counter()
-            xu = np.linalg.solve(Hz[rows], -gz[rows][..., None])[..., 0]
-            cum = xu @ self.condense.Ibar.T
-            tol = 1e-9
-            feas = np.all(np.abs(xu) <= hi[rows, :nz] + tol, axis=1)
-            feas &= np.all((cum >= lo[rows, nz:r0] - tol) & (cum <= hi[rows, nz:r0] + tol), 1)
-            if self.soft_outputs:
-                pred = (Psi[rows] @ xu[..., None])[..., 0]
-                feas &= np.all(pred >= lo[rows, r0 : r0 + ny] - tol, axis=1)
-                feas &= np.all(pred <= hi[rows, r0 + ny : r0 + 2 * ny] + tol, axis=1)
-            if feas.any():
-                done = rows[feas]
-                x[done, :nz] = xu[feas]
-                if self.soft_outputs:
-                    x[done, nz] = 0.0
-                status[done] = 1
-                share = (time.perf_counter() - t0) / len(rows)
-                wall[done] = stime[done] = share
-            to_solver = rows[~feas]
-        if len(to_solver):
-            A_vals = None
-            A_dense = self._A_dense
-            if self.soft_outputs and cfg.solver == "osqp":
-                psi_vals = Psi[:, self._psi_idx[0], self._psi_idx[1]]
-                A_vals = self._A_vals
-                npsi = psi_vals.shape[1]
-                o1, o2 = self._psi_off
-                A_vals[:, o1 : o1 + npsi] = psi_vals
-                A_vals[:, o2 : o2 + npsi] = psi_vals
-            elif self.soft_outputs:
-                A_dense[to_solver, r0 : r0 + ny, :nz] = Psi[to_solver]
-                A_dense[to_solver, r0 + ny : r0 + 2 * ny, :nz] = Psi[to_solver]
-            xs, st, it, sti, wa = self.backend.solve(H, g, A_vals, A_dense, lo, hi, to_solver)
-            x[to_solver], status[to_solver] = xs[to_solver], st[to_solver]
-            iters[to_solver], stime[to_solver] = it[to_solver], sti[to_solver]
-            wall[to_solver] = wa[to_solver]
-        if self.recorder is not None:
-            A_full = np.array(np.broadcast_to(self._A_dense0, (Q,) + self._A_dense0.shape))
-            if self.soft_outputs:
-                A_full[:, r0 : r0 + ny, :nz] = Psi
-                A_full[:, r0 + ny : r0 + 2 * ny, :nz] = Psi
-            self.recorder.append(
-                dict(H=np.array(H), g=np.array(g), A=A_full, l=lo.copy(), u=hi.copy())
-            )
-        d = self.diagnostics
+        return QP(H, g, lo, hi, rows, Psi, A), free
 
-        ok = ((status == 1) | (status == 2)) & np.all(np.isfinite(x[:, :nz]), axis=1) & act
-        dU = np.where(ok[:, None], x[:, :nz], 0.0)
-        self.last_predictions = (free + (Psi @ dU[..., None])[..., 0]).reshape(Q, cfg.Np, 3)
-        self.last_slacks = np.where(ok, x[:, nz], 0.0) if self.soft_outputs else np.zeros(Q)
-        # Fallbacks, per QP (see the class docstring).
-        du = np.zeros((Q, 2))
+    def _use_shortcut(self, n: int) -> bool:
+        """Whether to try the unconstrained minimiser on a call that solves ``n`` QPs."""
+        cfg = self.config
+        if cfg.unconstrained_shortcut == "auto":
+            return cfg.solver == "osqp" or n >= 8
+        return cfg.unconstrained_shortcut == "on"
+
+    def _shortcut(self, qp: QP) -> tuple[np.ndarray, QPResult]:
+        """The exact solutions of the QPs ``qp.rows`` that need no solver.
+
+        The unconstrained minimiser (eps = 0) is the QP's optimum wherever it satisfies every
+        constraint (convex QP): checked row block by row block. Returns the mask over
+        ``qp.rows`` of the QPs so solved and their results.
+        """
+        rows, nz, A = qp.rows, self.nz, self.A
+        t0 = time.perf_counter()
+        xu = np.linalg.solve(qp.P[rows, :nz, :nz], -qp.q[rows, :nz][..., None])[..., 0]
+        cum = xu @ self.condense.Ibar.T
+        lo, hi, tol = qp.l[rows], qp.u[rows], 1e-9
+        feas = np.all(np.abs(xu) <= hi[:, A.du_rows] + tol, axis=1)
+        feas &= np.all((cum >= lo[:, A.u_rows] - tol) & (cum <= hi[:, A.u_rows] + tol), 1)
+        if self.soft_outputs:
+            pred = (qp.Psi[rows] @ xu[..., None])[..., 0]
+            feas &= np.all(pred >= lo[:, A.ylo_rows] - tol, axis=1)
+            feas &= np.all(pred <= hi[:, A.yhi_rows] + tol, axis=1)
+        res = QPResult.empty(int(feas.sum()), self.nvar)
+        res.x[:, :nz] = xu[feas]
+        if self.soft_outputs:
+            res.x[:, nz] = 0.0
+        res.status[:] = STATUS_SOLVED
+        res.wall_time[:] = res.solve_time[:] = (time.perf_counter() - t0) / len(rows)
+        return feas, res
+
+    def _fallbacks(self, ok, dU, act, u_prev, u_stop) -> tuple[np.ndarray, np.ndarray]:
+        """Increments (Q, 2) and fallback labels (see the class docstring); updates the plans.
+
+        ``ok`` (Q,) marks the accepted solutions ``dU`` (Q, 2Nc) of the active QPs ``act``.
+        """
+        Nc = self.config.Nc
+        du = np.zeros((self.Q, 2))
         self._plan[ok] = dU[ok].reshape(-1, Nc, 2)
         self._has_plan[ok] = True
         self._plan_age[ok] = 0
@@ -695,19 +768,9 @@ class BatchedMPC:
         du[shift] = self._plan[shift, self._plan_age[shift]]
         stop = act & ~ok & ~shift
         self._has_plan[stop] = False
-        du[stop] = stop_dev[stop] - u_prev_dev[stop]
+        du[stop] = u_stop[stop] - u_prev[stop]
         labels = np.where(ok, "", np.where(shift, "shifted_plan", "safe_stop"))
-        cmd, moved = self._project(u_prev_dev, du, u_lo_dev, u_hi_dev)
-        d.record(
-            status[rows].tolist(),
-            iters[rows].tolist(),
-            stime[rows].tolist(),
-            wall[rows].tolist(),
-            labels[rows].tolist(),
-            moved[rows].tolist(),
-            group=Q if active is None else 1,
-        )
-        return np.where(act[:, None], cmd, u_prev_dev)
+        return du, labels
 
     def _project(self, u_prev, du, u_lo, u_hi) -> tuple[np.ndarray, np.ndarray]:
         """Clip the increment to the rate box, then the command to the input box (15).
@@ -777,17 +840,10 @@ class BatchedLeaderMPC(BatchedMPC):
         err = pose - ref_pose
         err[:, 2] = wrap_angle(err[:, 2])
         lo, hi = cfg.u_bounds
-        cmd_dev = self._solve(
-            A_T,
-            B_T,
-            w_T,
-            err,
-            self._u_prev - ref_vel,
-            lo - ref_vel,
-            hi - ref_vel,
-            -ref_vel,
-            active=active,
+        period = _Period(
+            A_T, B_T, w_T, err, self._u_prev - ref_vel, lo - ref_vel, hi - ref_vel, -ref_vel
         )
+        cmd_dev = self._solve(period, active)
         new = cmd_dev + ref_vel
         self._u_prev = (
             new if active is None else np.where(np.asarray(active)[:, None], new, self._u_prev)
@@ -892,9 +948,8 @@ class BatchedFollowerMPC(BatchedMPC):
         ylo = np.tile(self._y_lo, (B, 1))
         yhi = np.tile(self._y_hi, (B, 1))
         act = None if active is None else np.repeat(np.asarray(active, dtype=bool), n)
-        cmd_dev = self._solve(
-            A_T, B_T, w_T, err, self._u_prev - u_q, lo - u_q, hi - u_q, -u_q, ylo, yhi, act
-        )
+        period = _Period(A_T, B_T, w_T, err, self._u_prev - u_q, lo - u_q, hi - u_q, -u_q, ylo, yhi)
+        cmd_dev = self._solve(period, act)
         new = cmd_dev + u_q
         self._u_prev = new if act is None else np.where(act[:, None], new, self._u_prev)
         return self._u_prev.reshape(B, n, 2).copy()

@@ -210,7 +210,7 @@ class _FakeResult:
 
 @pytest.mark.parametrize("status", sorted(k for k in STATUS_NAMES if k > 0))
 @pytest.mark.parametrize("kind", ["leader", "follower"])
-def test_every_osqp_status_gives_finite_in_bounds_command(status, kind):
+def test_every_osqp_status_gives_finite_in_bounds_command(status, kind, monkeypatch):
     cfg = MPCConfig(solver="osqp", unconstrained_shortcut="off")
     mpc = LeaderMPC(cfg) if kind == "leader" else FollowerMPC(np.array([1, np.pi / 2, 0]), cfg)
     args = (
@@ -220,7 +220,8 @@ def test_every_osqp_status_gives_finite_in_bounds_command(status, kind):
     )
     # first a genuine solve, so that a plan exists for the shifted-plan fallback
     c0 = mpc(*args)
-    real_solve = mpc._solver.solve
+    solver = mpc.backend.solvers[0]
+    real_solve = solver.solve
     nvar = mpc.nvar
     bad_x = np.full(nvar, np.nan) if status not in ACCEPTED_STATUSES else None
 
@@ -229,7 +230,7 @@ def test_every_osqp_status_gives_finite_in_bounds_command(status, kind):
         x = res.x if bad_x is None else bad_x
         return _FakeResult(status, x)
 
-    mpc._solver.solve = fake_solve
+    monkeypatch.setattr(solver, "solve", fake_solve)
     lo, hi = cfg.u_bounds
     prev = c0
     for _ in range(cfg.Nc + 2):
@@ -275,13 +276,13 @@ def test_contradictory_bounds_primal_infeasible_is_handled():
     assert mpc.diagnostics.projected == 1
 
 
-def test_solver_exception_is_handled():
+def test_solver_exception_is_handled(monkeypatch):
     mpc = LeaderMPC(MPCConfig(solver="osqp", unconstrained_shortcut="off"))
 
     def boom(**kw):
         raise ValueError("simulated OSQP data error")
 
-    mpc._solver.update = boom
+    monkeypatch.setattr(mpc.backend.solvers[0], "update", boom)
     cmd = mpc(np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
     assert mpc.diagnostics.status_counts == {"solver_exception": 1}
     assert np.all(np.isfinite(cmd))

@@ -13,6 +13,7 @@ from baselines.mpc import (
     FollowerMPC,
     LeaderMPC,
     MPCConfig,
+    QPBackend,
 )
 from baselines.scenario import paper_scenario, simulate
 
@@ -56,33 +57,45 @@ def test_batched_followers_equal_single_followers(solver):
                 )
 
 
+class _RecordingBackend(QPBackend):
+    """Spy: records every QP handed to the wrapped backend as a dict of H, g, A, l, u."""
+
+    def __init__(self, inner: QPBackend, record: list) -> None:
+        self.inner, self.record = inner, record
+
+    def solve(self, qp):
+        for i in qp.rows:  # copies: the QP's arrays are the controller's buffers
+            self.record.append(
+                dict(
+                    H=qp.P[i].copy(),
+                    g=qp.q[i].copy(),
+                    A=qp.A_dense[i].copy(),
+                    l=qp.l[i].copy(),
+                    u=qp.u[i].copy(),
+                )
+            )
+        return self.inner.solve(qp)
+
+
 @pytest.fixture(scope="module")
 def recorded_qps():
     """QPs recorded along closed loops (paper scenario and a hard transient)."""
     from baselines.reference import ReferenceController
 
-    ctrl_rec = []
+    records = []  # one list per controller MPC, in order of construction
     orig = ReferenceController.__init__
 
     def init(self, *a, **kw):
         orig(self, *a, **kw)
-        self.leader_mpc.recorder = []
-        self.follower_mpc.recorder = []
-        ctrl_rec.append(self)
+        for mpc in (self.leader_mpc, self.follower_mpc):
+            records.append([])
+            mpc.backend = _RecordingBackend(mpc.backend, records[-1])
 
-    ReferenceController.__init__ = init
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ReferenceController, "__init__", init)
         simulate(paper_scenario(True, duration=8.0))
         simulate(paper_scenario(True, duration=4.0, leader_pose=(14.0, -4.0, 2.0)))
-    finally:
-        ReferenceController.__init__ = orig
-    qps = []
-    for c in ctrl_rec:
-        for rec in (c.leader_mpc.recorder, c.follower_mpc.recorder):
-            for r in rec:
-                for i in range(r["H"].shape[0]):
-                    qps.append({k: v[i] for k, v in r.items()})
-    return qps[::2]
+    return [qp for rec in records for qp in rec][::2]
 
 
 def _solve_osqp(qp):
