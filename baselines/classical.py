@@ -34,10 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from baselines.mpc import rigid_follower_velocity
 from wmrf_env._validation import check_nonnegative, check_positive
 from wmrf_env.config import FormationConfig
-from wmrf_env.envs.core import action_scale, agent_names
+from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.formation import formation_to_pose, wrap_angle
+from wmrf_env.interface import StateLayout, action_scale, agent_actions, agent_names, torque_mask
 
 
 @dataclass(frozen=True)
@@ -98,11 +100,10 @@ class ClassicalPolicy:
         self.D = np.asarray(cfg.plant.inertia_diag, dtype=float)
         self.d = float(cfg.plant.d)
         self.u_max = np.asarray(cfg.u_max, dtype=float)
-        self.torque = np.array(
-            [cfg.leader_action == "torque"] + [cfg.follower_action == "torque"] * self.n
-        )
-        self.lscale = action_scale(cfg, cfg.leader_action)
-        self.fscale = action_scale(cfg, cfg.follower_action)
+        self.torque = torque_mask(cfg)
+        self.lscale = action_scale(cfg, "leader")
+        self.fscale = action_scale(cfg, "follower")
+        self.layout = StateLayout(self.n)
         self.reset()
 
     def reset(self, envs=None) -> None:
@@ -116,20 +117,15 @@ class ClassicalPolicy:
     def velocity_commands(self, s: np.ndarray, follower_view: np.ndarray | None) -> np.ndarray:
         """Kinematic-law commands ``[v_c, w_c]`` (B, 1 + n, 2)."""
         n, B = self.n, self.batch
-        leader = s[:, 0:6]
-        o = 6 + 6 * n
-        ref_pose, ref_vel = s[:, o : o + 3], s[:, o + 3 : o + 5]
+        leader, followers, ref = self.layout.split(s)
         out = np.empty((B, 1 + n, 2))
-        out[:, 0] = kanayama(leader[:, :3], ref_pose, ref_vel, self.gains)
+        out[:, 0] = kanayama(leader[:, POSE], ref.pose, ref.vel, self.gains)
         if n:
-            seen = leader if follower_view is None else follower_view[:, 0:6]
-            followers = s[:, 6:o].reshape(B, n, 6)
+            seen = leader if follower_view is None else follower_view[:, self.layout.leader]
             # desired follower pose: eq. (5) at X^d from the leader pose the followers see
-            want = formation_to_pose(seen[:, None, :3], self.slots, self.d)
-            from baselines.mpc import rigid_follower_velocity
-
-            vel = rigid_follower_velocity(self.slots[None], seen[:, None, 4:6])
-            out[:, 1:] = kanayama(followers[..., :3], want, vel, self.gains)
+            want = formation_to_pose(seen[:, None, POSE], self.slots, self.d)
+            vel = rigid_follower_velocity(self.slots[None], seen[:, None, VEL])
+            out[:, 1:] = kanayama(followers[..., POSE], want, vel, self.gains)
         return out
 
     def physical(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
@@ -138,10 +134,8 @@ class ClassicalPolicy:
         vc = self.velocity_commands(s, fv)
         if not self.torque.any():
             return vc
-        n = self.n
-        vel = np.concatenate(
-            [s[:, None, 4:6], s[:, 6 : 6 + 6 * n].reshape(self.batch, n, 6)[..., 4:6]], 1
-        )
+        leader, followers, _ = self.layout.split(s)
+        vel = np.concatenate([leader[:, None, VEL], followers[..., VEL]], 1)
         g = self.gains
         err = vc - vel
         kp, ki = np.asarray(g.kp), np.asarray(g.ki)
@@ -156,6 +150,5 @@ class ClassicalPolicy:
         self, state: np.ndarray, follower_view: np.ndarray | None = None
     ) -> dict[str, np.ndarray]:
         """Normalised actions per agent, as :class:`baselines.policy.ReferencePolicy`."""
-        from baselines.policy import agent_actions
-
-        return agent_actions(self, self.physical(state, follower_view), np.ndim(state) == 1)
+        out = self.physical(state, follower_view)
+        return agent_actions(self.lscale, self.fscale, out, np.ndim(state) == 1)

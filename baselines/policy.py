@@ -23,12 +23,13 @@ import dataclasses
 
 import numpy as np
 
-from baselines.atsmc import ATSMC, ATSMCConfig
 from baselines.mpc import MPCConfig
 from baselines.reference import ReferenceController
 from wmrf_env.config import FormationConfig
-from wmrf_env.envs.core import action_scale, agent_names
-from wmrf_env.trajectories import ReferenceSample
+from wmrf_env.dynamics import POSE, VEL, Z
+from wmrf_env.interface import StateLayout, action_scale, agent_names, torque_mask
+from wmrf_env.interface import agent_actions as _agent_actions
+from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
 
 
 class ReferencePolicy:
@@ -87,12 +88,11 @@ class ReferencePolicy:
         self.agents = agent_names(self.n)
         self.decimation = int(round(cfg.T / dt))
         self.dt = dt
-        self.torque = np.array(
-            [cfg.leader_action == "torque"] + [cfg.follower_action == "torque"] * self.n
-        )
+        self.torque = torque_mask(cfg)
         self.atsmc = ATSMC(cfg.plant.inertia_diag, atsmc)
-        self.lscale = action_scale(cfg, cfg.leader_action)
-        self.fscale = action_scale(cfg, cfg.follower_action)
+        self.lscale = action_scale(cfg, "leader")
+        self.fscale = action_scale(cfg, "follower")
+        self.layout = StateLayout(self.n)
         self.reset()
 
     def reset(self, envs=None) -> None:
@@ -115,14 +115,6 @@ class ReferencePolicy:
         self.tstate.F_hat[envs] = 0.0
         self.z_d[envs] = np.nan
 
-    def _unpack(self, s: np.ndarray):
-        n = self.n
-        leader = s[:, 0:6]
-        followers = s[:, 6 : 6 + 6 * n].reshape(len(s), n, 6)
-        o = 6 + 6 * n
-        ref = ReferenceSample(s[:, o : o + 3], s[:, o + 3 : o + 5], np.zeros((len(s), 2)))
-        return leader, followers, ref
-
     def physical(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
         """Physical commands ``(B, 1 + n, 2)``: ``[v, w]`` or ``[u1, u2]`` per robot.
 
@@ -131,22 +123,23 @@ class ReferencePolicy:
         :mod:`wmrf_env.bench`). By default the followers see ``state``.
         """
         s = np.asarray(state, dtype=float).reshape(self.batch, -1)
-        leader, followers, ref = self._unpack(s)
+        leader, followers, ref = self.layout.split(s)
         seen = None
         if follower_view is not None:
-            fl = np.asarray(follower_view, dtype=float).reshape(self.batch, -1)[:, 0:6]
-            seen = (fl[:, :3], fl[:, 4:6])
+            fv = np.asarray(follower_view, dtype=float).reshape(self.batch, -1)
+            fl = fv[:, self.layout.leader]
+            seen = (fl[:, POSE], fl[:, VEL])
         robots = np.concatenate([leader[:, None], followers], axis=1)
         fresh = np.isnan(self.z_d[:, 0, 0])
-        self.z_d[fresh] = robots[fresh][..., [3, 2]]
+        self.z_d[fresh] = robots[fresh][..., Z]
         j = self.k % self.decimation
         due = j == 0
         if due.any():
             self.cmd_prev[due] = self.cmd[due]
             vd, fc = self.ctrl.plan(
-                leader[:, :3],
-                leader[:, 4:6],
-                followers[..., :3],
+                leader[:, POSE],
+                leader[:, VEL],
+                followers[..., POSE],
                 ref,
                 active=None if due.all() else due,
                 leader_seen=seen,
@@ -170,9 +163,9 @@ class ReferencePolicy:
         slope = (self.cmd - self.cmd_prev) / T
         tau = (j * dt)[:, None, None]
         vd = self.cmd_prev + slope * tau
-        z = robots[..., [3, 2]]
+        z = robots[..., Z]
         out, self.tstate = self.atsmc.control(
-            self.tstate, z - self.z_d, robots[..., 4:6] - vd, slope
+            self.tstate, z - self.z_d, robots[..., VEL] - vd, slope
         )
         self.z_d = self.z_d + vd * dt + 0.5 * slope * dt * dt
         return out.u
@@ -186,12 +179,7 @@ class ReferencePolicy:
 def agent_actions(policy, out: np.ndarray, unbatched: bool = False) -> dict[str, np.ndarray]:
     """Physical commands ``(B, 1 + n, 2)`` of ``policy`` as normalised actions per agent
     (with the policy's ``lscale`` / ``fscale``); ``unbatched`` drops the batch axis of B = 1."""
-    acts = {"leader_0": policy.lscale.to_normalized(out[:, 0])}
-    for i in range(out.shape[1] - 1):
-        acts[f"follower_{i}"] = policy.fscale.to_normalized(out[:, 1 + i])
-    if unbatched and out.shape[0] == 1:
-        acts = {k: v[0] for k, v in acts.items()}
-    return acts
+    return _agent_actions(policy.lscale, policy.fscale, out, unbatched)
 
 
 def rollout(env, policy: ReferencePolicy, seed: int | None = None, max_steps: int | None = None):

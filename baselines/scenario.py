@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from baselines.atsmc import ATSMCConfig
 from baselines.mpc import MPCConfig
 from baselines.reference import (
     INNER_LOG_KEYS,
@@ -26,6 +25,7 @@ from wmrf_env.disturbances import Disturbance, PaperDisturbance
 from wmrf_env.dynamics import check_method, initial_robot_state, step_kinematics
 from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation, wrap_angle
 from wmrf_env.params import RobotParams
+from wmrf_env.robots.atsmc import ATSMCConfig
 from wmrf_env.trajectories import Circle, Trajectory
 
 PAPER_DESIRED = ((1.0, np.pi / 2, 0.0), (1.0, -np.pi / 2, 0.0))

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.atsmc import ATSMC, ATSMCConfig
-from baselines.reference import INNER_LOG_KEYS, LeaderLoopState, leader_period
 from wmrf_env.disturbances import ConstantDisturbance, NoDisturbance, PaperDisturbance
 from wmrf_env.dynamics import initial_robot_state
 from wmrf_env.params import RobotParams
+from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
+from wmrf_env.robots.velocity_loop import INNER_LOG_KEYS, LeaderLoopState, leader_period
 
 P = RobotParams()
 

@@ -138,6 +138,73 @@ def test_iqm_and_stratified_bootstrap():
     assert bm.aggregate([np.array([np.nan])])["n"] == 0
 
 
+def test_bootstrap_ci_oracles():
+    rng = np.random.default_rng(3)
+    x = rng.normal(2.0, 1.0, 2000)
+    lo, hi = bm.bootstrap_ci(x)
+    assert lo < 2.0 < hi and hi - lo < 0.2  # half-width ~ 1.96 / sqrt(2000) = 0.044
+    # the percentile interval of the mean is about mean +- 1.96 standard errors
+    se = x.std(ddof=1) / np.sqrt(x.size)
+    assert lo == pytest.approx(x.mean() - 1.96 * se, abs=0.3 * se)
+    assert hi == pytest.approx(x.mean() + 1.96 * se, abs=0.3 * se)
+    assert bm.bootstrap_ci(x, seed=5) == bm.bootstrap_ci(x, seed=5)  # seeded
+    lo_i, hi_i = bm.bootstrap_ci(x, stat=lambda a: bm.iqm(a, 1))
+    assert lo_i < bm.iqm(x) < hi_i
+
+
+def test_bootstrap_ci_degenerate_inputs_do_not_warn():
+    # pytest turns RuntimeWarnings (scipy's DegenerateDataWarning included) into errors
+    assert bm.bootstrap_ci(np.array([3.0])) == (3.0, 3.0)
+    assert bm.bootstrap_ci(np.full(7, 1.5)) == (1.5, 1.5)
+    assert all(np.isnan(bm.bootstrap_ci(np.zeros(0))))
+    lo, hi = bm.bootstrap_ci(np.array([1.0, 2.0]))
+    assert 1.0 <= lo <= hi <= 2.0
+    # one-observation and constant strata join the pool as constants
+    lo, hi = bm.stratified_bootstrap_ci(
+        [np.array([4.0]), np.array([0.0, 2.0]), np.array([])], lambda a: a.mean(1)
+    )
+    assert 4 / 3 <= lo < hi <= 8 / 3  # (4 + a + b) / 3, a and b drawn from {0, 2}
+    agg = bm.aggregate([np.array([2.0]), np.array([2.0, 2.0])])
+    assert agg["mean_ci95"] == [2.0, 2.0] and agg["iqm_ci95"] == [2.0, 2.0]
+
+
+def test_stratified_ci_is_narrower_for_stratum_shifted_data():
+    rng = np.random.default_rng(0)
+    groups = [rng.normal(10.0 * k, 1.0, 10) for k in range(3)]
+    mean = lambda a: a.mean(1)
+    lo_s, hi_s = bm.stratified_bootstrap_ci(groups, mean)
+    lo_u, hi_u = bm.bootstrap_ci(np.concatenate(groups), n_boot=2000, stat=mean)
+    pooled = np.concatenate(groups).mean()
+    assert lo_s < pooled < hi_s and lo_u < pooled < hi_u
+    assert hi_s - lo_s < 0.25 * (hi_u - lo_u)  # the between-scenario spread is not resampled
+
+
+def test_progress_plain_lines_off_a_terminal_and_tqdm_on_one():
+    from wmrf_env.bench.bench import Progress
+
+    res = dict(controller="c", scenario="s", wall_s=1.0, status="ok", episodes=[{"failed": 0}])
+    log = io.StringIO()
+    p = Progress(3, 1, log)
+    p.update(res)
+    p.update(dict(res, episodes=[{"failed": 1}]))
+    p.close()
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("[") and "2/3" in lines[0]
+    assert "ETA" in lines[0] and lines[1].endswith("c x s: 1.0 s, 1 failed")
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Tty()
+    p = Progress(3, 1, tty)
+    p.update(res)
+    p.update(res)
+    p.close()
+    out = tty.getvalue()
+    assert "\r" in out and "3/3" in out and "c x s: 1.0 s, ok" in out
+
+
 # -- suites -------------------------------------------------------------------------------------
 def test_suite_hashes_are_frozen():
     assert {k: bs.suite_hash(s) for k, s in bs.SUITES.items()} == FROZEN

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from baselines.atsmc import ATSMCConfig, sig
 from wmrf_env.dynamics import (
     XV,
     integrate,
@@ -19,6 +18,7 @@ from wmrf_env.dynamics import (
     step_robot,
 )
 from wmrf_env.params import RobotParams, inputs_to_wheel_torques, wheel_torques_to_inputs
+from wmrf_env.robots.atsmc import ATSMCConfig, sig
 
 
 def circle_pose(pose0, v, w, d, t):

@@ -20,11 +20,11 @@ from wmrf_env.config import FormationConfig, make_config
 from wmrf_env.envs import FormationEnv, FormationParallelEnv, LeaderTrackingEnv
 
 GYM_CASES = [
-    ("wmrf_env/LeaderTracking-v0", {}),
-    ("wmrf_env/LeaderTracking-v0", {"leader_action": "velocity", "inner_dt": 1e-2}),
-    ("wmrf_env/Formation-v0", {"inner_dt": 1e-2}),
+    ("wmrf_env/LeaderTracking-v1", {}),
+    ("wmrf_env/LeaderTracking-v1", {"leader_action": "velocity", "inner_dt": 1e-2}),
+    ("wmrf_env/Formation-v1", {"inner_dt": 1e-2}),
     (
-        "wmrf_env/Formation-v0",
+        "wmrf_env/Formation-v1",
         {"leader_action": "torque", "follower_action": "torque", "follower_dynamics": "torque"},
     ),
 ]
@@ -74,10 +74,83 @@ def test_time_limit_truncates_every_agent():
     assert all(truncs.values()) and not any(terms.values())
 
 
-def test_registered_time_limits_match_episode_length():
-    for env_id in ("wmrf_env/LeaderTracking-v0", "wmrf_env/Formation-v0"):
-        env = gym.make(env_id)
-        assert env.spec.max_episode_steps == env.unwrapped.config.max_steps
+WMRF_IDS = sorted(i for i in gym.registry if i.startswith("wmrf_env/"))
+MODES = [
+    {},
+    {"leader_action": "torque"},
+    {"leader_action": "velocity"},
+    {"leader_action": "torque", "follower_action": "torque", "follower_dynamics": "torque"},
+]
+
+
+def _episode_length(env, cap: int = 100_000) -> int:
+    env.reset(seed=0)
+    zero = np.zeros(env.action_space.shape, np.float32)
+    for k in range(1, cap):
+        _, _, term, trunc, _ = env.step(zero)
+        if term or trunc:
+            assert trunc and not term
+            return k
+    raise AssertionError("no truncation")
+
+
+def test_the_registry_holds_v0_and_v1_of_both_ids():
+    assert WMRF_IDS == [
+        "wmrf_env/Formation-v0",
+        "wmrf_env/Formation-v1",
+        "wmrf_env/LeaderTracking-v0",
+        "wmrf_env/LeaderTracking-v1",
+    ]
+
+
+@pytest.mark.parametrize("env_id", [i for i in WMRF_IDS if i.endswith("-v1")])
+@pytest.mark.parametrize("mode", MODES, ids=lambda m: "-".join(m.values()) or "default")
+def test_v1_time_limit_is_episode_seconds_over_step_dt(env_id, mode):
+    kw = {**mode, "inner_dt": 1e-2}
+    if "LeaderTracking" in env_id:
+        kw = {k: v for k, v in kw.items() if not k.startswith("follower")}
+    env = gym.make(env_id, **kw)
+    cfg = env.unwrapped.config
+    assert env.spec.max_episode_steps is None
+    assert env.unwrapped.task.max_steps == round(cfg.episode_seconds / cfg.resolved_step_dt)
+    short = gym.make(env_id, **kw, episode_seconds=6 * cfg.resolved_step_dt)
+    assert _episode_length(short) == 6
+    # a custom, longer episode is honoured too (v0's registered limit cut it short)
+    longer = gym.make(env_id, **kw, episode_seconds=45.0)
+    assert longer.unwrapped.task.max_steps == round(45.0 / cfg.resolved_step_dt)
+
+
+@pytest.mark.parametrize("env_id", [i for i in WMRF_IDS if i.endswith("-v0")])
+def test_v0_keeps_its_registered_limit(env_id):
+    env = gym.make(env_id)
+    assert env.spec.max_episode_steps == env.unwrapped.config.max_steps  # default modes agree
+    if "Formation" in env_id:  # the v0 bug, kept for reproducibility: 400 steps of 10 ms
+        assert gym.make(env_id, leader_action="torque").spec.max_episode_steps == 400
+
+
+def test_outer_time_limit_still_applies():
+    env = gym.make("wmrf_env/LeaderTracking-v1", max_episode_steps=7)
+    assert _episode_length(env) == 7
+
+
+def test_max_cycles_is_an_alias_of_the_episode_length():
+    env = formation_v0.parallel_env(preset="paper", max_cycles=5, inner_dt=1e-2)
+    assert env.config.episode_seconds == pytest.approx(5 * env.config.resolved_step_dt)
+    env.reset(seed=0)
+    steps = 0
+    while env.agents:
+        env.step({a: np.zeros(2, np.float32) for a in env.agents})
+        steps += 1
+    assert steps == 5
+    with pytest.raises(ValueError, match="max_cycles"):
+        formation_v0.parallel_env(max_cycles=0)
+    with pytest.raises(TypeError, match="max_cycles"):
+        formation_v0.parallel_env(max_cycles=2.5)
+
+
+def test_zero_step_episodes_are_refused():
+    with pytest.raises(ValueError, match="episode_seconds"):
+        formation_v0.parallel_env(leader_action="torque", episode_seconds=0.004)
 
 
 def test_declared_spaces_match_returned_observations():
@@ -96,7 +169,7 @@ def test_declared_spaces_match_returned_observations():
         assert s.shape == env.state_space.shape and s.dtype == np.float32
         assert env.state_space.contains(s)
         obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
-    g = gym.make("wmrf_env/Formation-v0", n_followers=3, formation="column", inner_dt=1e-2)
+    g = gym.make("wmrf_env/Formation-v1", n_followers=3, formation="column", inner_dt=1e-2)
     o, _ = g.reset(seed=0)
     assert o.shape == g.observation_space.shape == (48,)
     assert g.observation_space.contains(o)
@@ -229,7 +302,7 @@ def test_unknown_constructor_arguments_are_errors():
     with pytest.raises(ValueError, match="bogus"):
         formation_v0.parallel_env(bogus=1)
     with pytest.raises(ValueError, match="bogus"):
-        gym.make("wmrf_env/Formation-v0", bogus=1)
+        gym.make("wmrf_env/Formation-v1", bogus=1)
     with pytest.raises(ValueError, match="preset"):
         formation_v0.parallel_env(preset="nope")
 
@@ -280,7 +353,7 @@ def test_reference_policy_through_env_reproduces_core_paper_run_exactly():
 
 
 def test_reference_policy_tracks_in_gym_envs():
-    env = gym.make("wmrf_env/LeaderTracking-v0", preset="paper")
+    env = gym.make("wmrf_env/LeaderTracking-v1", preset="paper")
     policy = ReferencePolicy(env.unwrapped.config)
     env.reset(seed=0)
     errs = []
@@ -365,7 +438,7 @@ def test_render_rgb_array_draws_robots():
     assert (31, 119, 180) in colors  # leader
     assert (255, 127, 14) in colors and (44, 160, 44) in colors  # followers
     assert (170, 170, 170) in colors  # reference path
-    g = gym.make("wmrf_env/LeaderTracking-v0", render_mode="rgb_array")
+    g = gym.make("wmrf_env/LeaderTracking-v1", render_mode="rgb_array")
     g.reset(seed=0)
     assert g.render().shape == (400, 400, 3)
 

@@ -28,8 +28,8 @@ from wmrf_env.vector import FormationVectorEnv
     ],
 )
 def test_zero_residual_is_the_reference_gym(kw):
-    e1 = gym.make("wmrf_env/LeaderTracking-v0", **kw).unwrapped
-    e2 = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v0", **kw).unwrapped, ResidualConfig())
+    e1 = gym.make("wmrf_env/LeaderTracking-v1", **kw).unwrapped
+    e2 = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v1", **kw).unwrapped, ResidualConfig())
     o1, _ = e1.reset(seed=3)
     o2, _ = e2.reset(seed=3)
     p = ReferencePolicy(e1.config)
@@ -69,7 +69,7 @@ def test_zero_residual_is_the_reference_vector():
 
 
 def test_residual_saturates_after_the_sum_and_reports_it():
-    env = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v0").unwrapped, ResidualConfig(alpha=1.0))
+    env = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v1").unwrapped, ResidualConfig(alpha=1.0))
     env.reset(seed=0)
     ref = env.core.a_ref[0, 0].copy()
     _, _, _, _, info = env.step(np.array([1.0, -1.0]))
@@ -82,7 +82,7 @@ def test_residual_saturates_after_the_sum_and_reports_it():
 
 def test_alpha_schedule_ramps_linearly():
     env = ResidualEnv(
-        gym.make("wmrf_env/LeaderTracking-v0").unwrapped,
+        gym.make("wmrf_env/LeaderTracking-v1").unwrapped,
         ResidualConfig(alpha=0.8, alpha_warmup_steps=4),
     )
     env.reset(seed=0)
@@ -159,13 +159,15 @@ def test_train_save_load_resume_eval_smoke(tmp_path, algo):
     s1 = train(cfg, log=lambda *a: None)
     assert s1["num_timesteps"] >= 600
     assert (tmp_path / "checkpoint" / "model.zip").is_file()
-    assert (tmp_path / "checkpoint" / "vecnormalize.pkl").is_file()
+    assert (tmp_path / "checkpoint" / "obs_stats.npz").is_file()
+    assert not list(tmp_path.rglob("vecnormalize.pkl"))  # statistics are arrays, not pickles
     if algo == "sac":
         assert (tmp_path / "checkpoint" / "replay_buffer.pkl").is_file()
     cfg2 = _tiny(tmp_path, algo, ["total_steps=1000"])
     s2 = train(cfg2, resume=True, log=lambda *a: None)
     assert s2["num_timesteps"] >= 1000
     ctrl = load_controller(tmp_path)
+    assert ctrl.obs_stats.mean.shape == ctrl.model.observation_space.shape
     res = evaluate(cfg2, [ctrl], [11, 12], 1.0)
     assert set(res["controllers"]) == {"reference", "reference_no_compensation", ctrl.name}
     for e in res["controllers"].values():
@@ -312,3 +314,69 @@ def test_evaluation_uses_the_full_alpha_after_warm_up():
     ref = run_episodes(Controller("ref", cfg.residual_config()), env_cfg, [3], 6.0)
     pushed = run_episodes(Controller("push", cfg.residual_config(), Push()), env_cfg, [3], 6.0)
     assert pushed["effort"][0] != ref["effort"][0]
+
+
+@pytest.mark.parametrize("leader_action", ["torque", "velocity"])
+def test_residual_env_is_a_real_wrapper(leader_action):
+    from gymnasium.wrappers import TransformReward
+
+    kw = dict(preset="random", leader_action=leader_action, inner_dt=1e-2)
+    env = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v1", max_episode_steps=10, **kw))
+    env.reset(seed=0)
+    steps, trunc = 0, False
+    while not trunc:
+        _, _, term, trunc, _ = env.step(np.full(2, 0.1))
+        assert not term
+        steps += 1
+    assert steps == 10  # the inner TimeLimit is honoured
+    plain = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v1", **kw))
+    scaled = ResidualEnv(
+        TransformReward(gym.make("wmrf_env/LeaderTracking-v1", **kw), lambda r: 3 * r)
+    )
+    plain.reset(seed=1)
+    scaled.reset(seed=1)
+    for _ in range(5):
+        a = np.array([0.2, -0.3])
+        _, r1, *_ = plain.step(a)
+        _, r3, *_ = scaled.step(a)
+        assert r3 == pytest.approx(3 * r1) and r1 != 0.0  # the inner TransformReward applies
+
+
+def test_residual_parallel_and_vector_envs_derive_from_the_wrapper_bases():
+    from gymnasium.vector import VectorWrapper
+    from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+    p = ResidualParallelEnv(
+        formation_v0.parallel_env(preset="paper", inner_dt=1e-2), ResidualConfig(alpha=[0.3, 0, 0])
+    )
+    assert isinstance(p, BaseParallelWrapper) and p.unwrapped is p.env.unwrapped
+    v = ResidualVectorEnv(FormationVectorEnv(2, autoreset_mode="same_step", view="leader"))
+    assert isinstance(v, VectorWrapper)
+    assert v.observation_space.shape == (2, 12 + 2)
+    with pytest.raises(ValueError, match="same_step"):
+        ResidualVectorEnv(FormationVectorEnv(2, view="leader"))
+    with pytest.raises(TypeError, match="env keywords"):
+        ResidualVectorEnv(FormationVectorEnv(2, autoreset_mode="same_step"), view="leader")
+
+
+def test_torque_offset_is_a_held_input_not_a_step_keyword():
+    env = gym.make("wmrf_env/LeaderTracking-v1", leader_action="torque")
+    env.reset(seed=0)
+    with pytest.raises(TypeError):
+        env.unwrapped.step(np.zeros(2), leader_torque_offset=np.ones(2))
+    env.unwrapped.set_leader_torque_offset([5.0, -5.0])
+    for _ in range(2):  # held from step to step
+        _, _, _, _, info = env.step(np.zeros(2))
+        np.testing.assert_array_equal(info["applied_input"], [5.0, -5.0])
+    env.reset(seed=0)  # a new episode resets it
+    _, _, _, _, info = env.step(np.zeros(2))
+    np.testing.assert_array_equal(info["applied_input"], [0.0, 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        env.unwrapped.set_leader_torque_offset([np.nan, 0.0])
+    vel = gym.make("wmrf_env/LeaderTracking-v1", leader_action="velocity", inner_dt=1e-2)
+    vel.reset(seed=0)
+    _, _, _, _, off = vel.step(np.zeros(2))
+    vel.reset(seed=0)
+    vel.unwrapped.set_leader_torque_offset([5.0, -5.0])
+    _, _, _, _, on = vel.step(np.zeros(2))  # inside the ATSMC loop, which reacts to it
+    assert not np.allclose(on["applied_input"], off["applied_input"])

@@ -14,7 +14,7 @@ from wmrf_env.vector import FormationVectorEnv
 TORQUE = dict(leader_action="torque", follower_action="torque", follower_dynamics="torque")
 
 
-@pytest.mark.parametrize("env_id", ["wmrf_env/LeaderTracking-v0", "wmrf_env/Formation-v0"])
+@pytest.mark.parametrize("env_id", ["wmrf_env/LeaderTracking-v1", "wmrf_env/Formation-v1"])
 def test_make_vec_returns_native_batched_env(env_id):
     envs = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point")
     assert isinstance(envs, FormationVectorEnv)

@@ -20,7 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from training.stats_io import ObsStats
 from wmrf_env.residual import ResidualConfig, ResidualVectorEnv
+from wmrf_env.stats import bootstrap_ci
+
+__all__ = ["Controller", "bootstrap_ci", "run_episodes", "run_follower_episodes", "summarize"]
 
 
 @dataclass
@@ -30,15 +34,15 @@ class Controller:
     name: str
     residual: ResidualConfig
     model: Any = None  # an SB3 model, or None for the reference alone
-    obs_rms: Any = None  # VecNormalize running mean/var of the observations, if used
+    obs_stats: ObsStats | None = None  # the training VecNormalize's statistics, if used
     mode: str = "residual"  # "residual" or "pure"
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         if self.model is None:
             return np.zeros((obs.shape[0], 2))
-        if self.obs_rms is not None:
-            obs = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + 1e-8), -10, 10)
-        a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
+        if self.obs_stats is not None:
+            obs = self.obs_stats.normalize(obs)
+        a, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
         return np.asarray(a, dtype=float)
 
 
@@ -96,18 +100,8 @@ def run_episodes(
     }
 
 
-def bootstrap_ci(x: np.ndarray, n_boot: int = 10_000, seed: int = 0) -> tuple[float, float]:
-    """95 % percentile bootstrap CI of the mean."""
-    x = np.asarray(x, dtype=float)
-    if x.size == 0:
-        return (float("nan"), float("nan"))
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, x.size, (n_boot, x.size))
-    m = x[idx].mean(axis=1)
-    return float(np.percentile(m, 2.5)), float(np.percentile(m, 97.5))
-
-
 def summarize(x: np.ndarray) -> dict[str, Any]:
+    """Mean over episodes with its 95 % percentile-bootstrap CI (:func:`bootstrap_ci`)."""
     lo, hi = bootstrap_ci(x)
     return {
         "mean": float(np.mean(x)) if len(x) else float("nan"),
@@ -116,7 +110,7 @@ def summarize(x: np.ndarray) -> dict[str, Any]:
     }
 
 
-def run_follower_episodes(model, obs_rms, cfg) -> np.ndarray:
+def run_follower_episodes(model, obs_stats: ObsStats | None, cfg) -> np.ndarray:
     """Formation RMSE ``sqrt(mean_t |X - X^d|^2)`` (after 5 s) per validation seed, for a
     follower policy trained with :class:`~wmrf_env.sb3.SharedFollowerVecEnv`."""
     from wmrf_env.sb3 import SharedFollowerVecEnv
@@ -130,7 +124,7 @@ def run_follower_episodes(model, obs_rms, cfg) -> np.ndarray:
     venv.policy.reset()
     venv._reference()
     obs = venv._follower_obs(venv.venv._obs())
-    ctrl = Controller("followers", ResidualConfig(), model, obs_rms)
+    ctrl = Controller("followers", ResidualConfig(), model, obs_stats)
     B, n = len(cfg.val_seeds), venv.n
     se = np.zeros(B)
     cnt = np.zeros(B)

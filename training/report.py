@@ -11,11 +11,16 @@ import numpy as np
 
 from training.config import TrainConfig, load_config
 from training.evaluate import Controller, bootstrap_ci, run_episodes, summarize
-from wmrf_env.bench.suites import parse_seeds
+from wmrf_env._io import atomic_write_text
+from wmrf_env._validation import parse_seeds
 
 
 def paired_ci(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
-    """Relative change of ``a`` vs ``b`` (mean over seeds) with a paired bootstrap CI."""
+    """Relative change of ``a`` vs ``b`` (mean over seeds) with a paired bootstrap CI.
+
+    The per-seed differences ``(a_i - b_i) / mean(b)`` are the bootstrapped sample
+    (percentile method, :func:`~wmrf_env.bench.metrics.bootstrap_ci`): seeds stay paired.
+    """
     d = (np.asarray(a) - np.asarray(b)) / np.mean(b)
     lo, hi = bootstrap_ci(d)
     return {"mean": float(np.mean(d)), "ci95": [lo, hi]}
@@ -150,7 +155,6 @@ def plot(res: dict[str, Any], path: Path) -> None:
 
 def evaluate_cli(args) -> int:
     from training.train import load_controller
-    from wmrf_env.cli import atomic_write_text
 
     seeds = parse_seeds(args.seeds)
     runs = [load_controller(r) for r in args.runs] + [load_controller(r) for r in args.pure]

@@ -1,10 +1,11 @@
 """``wmrf train``: SB3 training of the leader, residual on the reference or pure RL.
 
 Checkpoints are written atomically (temporary file, then rename): ``checkpoint/model.zip``,
-``checkpoint/vecnormalize.pkl``, ``checkpoint/replay_buffer.pkl`` (off-policy algorithms) and
-``checkpoint/state.json`` last, naming the step count. ``--resume`` continues from there, so
-a killed run loses at most one checkpoint interval. The best model on the validation seeds
-is ``best/``; the final one ``final/``.
+``checkpoint/obs_stats.npz`` (the VecNormalize statistics as arrays, :mod:`training.stats_io`),
+``checkpoint/replay_buffer.pkl`` (off-policy algorithms) and ``checkpoint/state.json`` last,
+naming the step count. ``--resume`` continues from there (the VecNormalize statistics restored
+exactly), so a killed run loses at most one checkpoint interval. The best model on the
+validation seeds is ``best/``; the final one ``final/``.
 """
 
 from __future__ import annotations
@@ -19,7 +20,14 @@ import numpy as np
 
 from training.config import TrainConfig
 from training.evaluate import Controller, run_episodes
-from wmrf_env.cli import atomic_write_bytes as _atomic_bytes
+from training.stats_io import (
+    STATS_FILE,
+    apply_obs_stats,
+    find_obs_stats,
+    obs_stats_of,
+    save_obs_stats,
+)
+from wmrf_env._io import atomic_write_bytes as _atomic_bytes
 
 
 def _require_sb3():
@@ -37,7 +45,7 @@ def _save_model(model, folder: Path, venv, with_buffer: bool) -> None:
     model.save(buf)
     _atomic_bytes(folder / "model.zip", buf.getvalue())
     if venv is not None and hasattr(venv, "obs_rms"):
-        _atomic_bytes(folder / "vecnormalize.pkl", pickle.dumps(venv.obs_rms))
+        save_obs_stats(folder / STATS_FILE, venv)
     if with_buffer and getattr(model, "replay_buffer", None) is not None:
         _atomic_bytes(folder / "replay_buffer.pkl", pickle.dumps(model.replay_buffer))
 
@@ -89,12 +97,12 @@ def _build_model(cfg: TrainConfig, venv, out: Path):
 
 def validate(model, venv, cfg: TrainConfig) -> float:
     """Mean leader RMSE (or followers' formation RMSE) over the validation seeds."""
-    obs_rms = venv.obs_rms if hasattr(venv, "obs_rms") else None
+    stats = obs_stats_of(venv) if hasattr(venv, "obs_rms") else None
     if cfg.agent == "followers":
         from training.evaluate import run_follower_episodes
 
-        return float(np.mean(run_follower_episodes(model, obs_rms, cfg)))
-    ctrl = Controller("current", cfg.residual_config(), model, obs_rms, cfg.mode)
+        return float(np.mean(run_follower_episodes(model, stats, cfg)))
+    ctrl = Controller("current", cfg.residual_config(), model, stats, cfg.mode)
     res = run_episodes(ctrl, cfg.env_config(), cfg.val_seeds, cfg.eval_seconds)
     return float(np.mean(res["rmse"]))
 
@@ -121,8 +129,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, log=print) -> dict[str, Any
 
         cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[cfg.algo]
         st = json.loads(state_file.read_text())
-        if hasattr(venv, "obs_rms") and (ckpt / "vecnormalize.pkl").is_file():
-            venv.obs_rms = pickle.loads((ckpt / "vecnormalize.pkl").read_bytes())
+        stats = find_obs_stats(ckpt)
+        if hasattr(venv, "obs_rms") and stats is not None:
+            apply_obs_stats(venv, stats)  # the running statistics where the checkpoint left them
         model = cls.load(ckpt / "model.zip", env=venv, device="cpu")
         if (ckpt / "replay_buffer.pkl").is_file() and hasattr(model, "replay_buffer"):
             model.replay_buffer = pickle.loads((ckpt / "replay_buffer.pkl").read_bytes())
@@ -216,7 +225,5 @@ def load_controller(run_dir: str | Path, which: str = "best") -> Controller:
         raise ValueError(f"no model in {folder}")
     cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[cfg.algo]
     model = cls.load(folder / "model.zip", device="cpu")
-    rms = None
-    if (folder / "vecnormalize.pkl").is_file():
-        rms = pickle.loads((folder / "vecnormalize.pkl").read_bytes())
-    return Controller(f"{cfg.mode}:{run.name}", cfg.residual_config(), model, rms, cfg.mode)
+    stats = find_obs_stats(folder)
+    return Controller(f"{cfg.mode}:{run.name}", cfg.residual_config(), model, stats, cfg.mode)

@@ -1,25 +1,35 @@
 """wmrf-env: leader-follower formation control of nonholonomic wheeled mobile robots.
 
-Importing the package registers the Gymnasium ids ``wmrf_env/LeaderTracking-v0`` and
-``wmrf_env/Formation-v0``; the PettingZoo env is ``wmrf_env.formation_v0``.
+Importing the package registers the Gymnasium ids ``wmrf_env/LeaderTracking-v1`` and
+``wmrf_env/Formation-v1`` (and their v0 predecessors); the PettingZoo env is
+``wmrf_env.formation_v0``.
+
+Time limits: every env truncates itself after ``episode_seconds / step_dt`` steps, decided by
+its configuration; the v1 ids register no step limit of their own (``max_episode_steps``
+passed to ``gymnasium.make`` adds one as usual). The v0 ids kept their registered limits of
+4,000 and 400 steps, which override the configuration (see ``CHANGELOG.md``).
 """
 
 from __future__ import annotations
 
 import gymnasium
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
-# 40 s episodes: 4,000 steps of 10 ms (torque mode) and 400 steps of 0.1 s (velocity mode).
-gymnasium.register(
-    id="wmrf_env/LeaderTracking-v0",
-    entry_point="wmrf_env.envs.formation_env:LeaderTrackingEnv",
-    vector_entry_point="wmrf_env.vector:make_leader_vec",
-    max_episode_steps=4000,
-)
-gymnasium.register(
-    id="wmrf_env/Formation-v0",
-    entry_point="wmrf_env.envs.formation_env:FormationEnv",
-    vector_entry_point="wmrf_env.vector:make_formation_vec",
-    max_episode_steps=400,
-)
+_IDS = {
+    "LeaderTracking": ("LeaderTrackingEnv", "make_leader_vec", 4000),
+    "Formation": ("FormationEnv", "make_formation_vec", 400),
+}
+for _name, (_cls, _vec, _v0_steps) in _IDS.items():
+    gymnasium.register(
+        id=f"wmrf_env/{_name}-v1",
+        entry_point=f"wmrf_env.envs.formation_env:{_cls}",
+        vector_entry_point=f"wmrf_env.vector:{_vec}",
+    )
+    # v0: 40 s episodes in the default action modes only (kept for reproducibility).
+    gymnasium.register(
+        id=f"wmrf_env/{_name}-v0",
+        entry_point=f"wmrf_env.envs.formation_env:{_cls}",
+        vector_entry_point=f"wmrf_env.vector:{_vec}",
+        max_episode_steps=_v0_steps,
+    )

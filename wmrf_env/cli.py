@@ -5,44 +5,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file, fsync and rename: readers see the old
-    or the new complete file, never a partial one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if hasattr(x, "item"):
-        return x.item()
-    return x
+from wmrf_env._io import atomic_write_text, jsonable
+from wmrf_env._validation import parse_seeds, validate_seeds
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
@@ -92,7 +60,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
         "metrics": metrics,
         "claims": {v: paper.claims_table(metrics, v) for v in variants},
     }
-    payload = _jsonable(payload)
+    payload = jsonable(payload)
     atomic_write_text(out / "metrics.json", json.dumps(payload, indent=2))
     atomic_write_text(out / "claims.md", paper.claims_markdown(metrics, descr))
     files = [str(out / "metrics.json"), str(out / "claims.md")]
@@ -176,8 +144,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return 0
     seeds = None
     if args.seeds:
-        from wmrf_env.bench.suites import parse_seeds, validate_seeds
-
         try:
             seeds = list(validate_seeds(parse_seeds(args.seeds), "--seeds"))
         except ValueError as exc:

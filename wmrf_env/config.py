@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
-from baselines.atsmc import ATSMCConfig
 from wmrf_env._validation import (
     check_finite,
     check_int,
@@ -19,16 +19,37 @@ from wmrf_env._validation import (
 )
 from wmrf_env.disturbances import DisturbanceRanges
 from wmrf_env.params import RobotParams
+from wmrf_env.robots import RobotModel, RobotSettings, make_robot
+from wmrf_env.robots.atsmc import ATSMCConfig
 from wmrf_env.trajectories import Circle, FigureEight, Line, RandomSmooth, Trajectory
 
 PAPER_FORMATION = ((1.0, np.pi / 2, 0.0), (1.0, -np.pi / 2, 0.0))
 PAPER_INITIAL = ((3.0, 7 * np.pi / 12, np.pi / 10), (3.0, -7 * np.pi / 12, -np.pi / 10))
-FORMATIONS = ("paper", "line", "wedge", "column")
-ACTION_MODES = ("velocity", "torque")
-DYNAMICS = ("kinematic", "torque")
-DISTURBANCES = ("random", "paper", "none")
-INITIAL = ("paper", "random")
-TRAJECTORIES = ("circle", "figure_eight", "line", "random_smooth")
+FormationName = Literal["paper", "line", "wedge", "column"]
+ActionMode = Literal["velocity", "torque"]
+Dynamics = Literal["kinematic", "torque"]
+DisturbanceMode = Literal["random", "paper", "none"]
+InitialMode = Literal["paper", "random"]
+TrajectoryName = Literal["circle", "figure_eight", "line", "random_smooth"]
+Disturbed = Literal["leader", "all", "followers"]
+Role = Literal["leader", "follower"]
+FORMATIONS: tuple[str, ...] = get_args(FormationName)
+ACTION_MODES: tuple[str, ...] = get_args(ActionMode)
+DYNAMICS: tuple[str, ...] = get_args(Dynamics)
+DISTURBANCES: tuple[str, ...] = get_args(DisturbanceMode)
+INITIAL: tuple[str, ...] = get_args(InitialMode)
+TRAJECTORIES: tuple[str, ...] = get_args(TrajectoryName)
+DISTURBED: tuple[str, ...] = get_args(Disturbed)
+
+#: (role, action mode, dynamics) -> robot model name (:data:`wmrf_env.robots.ROBOT_MODELS`).
+#: A leader always has torque-level dynamics; in velocity mode the ATSMC tracks its command.
+ROBOT_KINDS: dict[tuple[str, str, str], str] = {
+    ("leader", "velocity", "torque"): "velocity_tracked",
+    ("leader", "torque", "torque"): "torque",
+    ("follower", "velocity", "kinematic"): "kinematic",
+    ("follower", "velocity", "torque"): "velocity_tracked",
+    ("follower", "torque", "torque"): "torque",
+}
 
 
 def formation_slots(kind, n: int, spacing: float = 1.0) -> np.ndarray:
@@ -93,9 +114,9 @@ class FormationConfig:
     episode_seconds: float = 40.0  # s
     T: float = 0.1  # s, control period of the reference MPC (and of velocity-mode steps)
     step_dt: float | None = None  # s, env step; None: T, or 0.01 if any robot acts in torque
-    leader_action: str = "velocity"  # "velocity" ([v, w] tracked by the ATSMC) or "torque"
-    follower_action: str = "velocity"
-    follower_dynamics: str = "kinematic"  # "kinematic" (paper) or "torque"
+    leader_action: ActionMode = "velocity"  # "velocity" ([v, w] tracked by the ATSMC), "torque"
+    follower_action: ActionMode = "velocity"
+    follower_dynamics: Dynamics = "kinematic"  # "kinematic" (paper) or "torque"
     inner_dt: float = 1e-3  # s, inner velocity loop (ATSMC) of torque-level robots
     physics_substeps: int = 1  # RK4 substeps per torque-mode step
     kinematic_substeps: int = 10  # RK4 substeps per step of kinematic followers
@@ -106,11 +127,11 @@ class FormationConfig:
     v_range: tuple[float, float] = (-4.0, 4.0)  # m/s, velocity action range
     w_range: tuple[float, float] = (-2.0, 2.0)  # rad/s
     u_max: tuple[float, float] = (64.0, 64.0)  # N, torque action range +/-u_max
-    disturbance: str = "random"  # "random", "paper" (eq. 33, leader), "none"
+    disturbance: DisturbanceMode = "random"  # "random", "paper" (eq. 33, leader), "none"
     disturbance_ranges: DisturbanceRanges = field(default_factory=DisturbanceRanges)
-    disturbed: str = "leader"  # "leader", "all" or "followers" (torque-level robots only)
+    disturbed: Disturbed = "leader"  # "leader", "all" or "followers" (torque-level robots only)
     param_randomization: float = 0.0  # +/- fraction on m, J and d of each plant
-    initial: str = "paper"  # "paper" or "random" initial offsets
+    initial: InitialMode = "paper"  # "paper" or "random" initial offsets
     initial_noise: float = 0.5  # m / rad scale of "random" initial offsets
     obs_noise: float = 0.0  # std of Gaussian noise on observations (their units)
     max_tracking_error: float = 5.0  # m, leader terminates beyond this
@@ -138,7 +159,7 @@ class FormationConfig:
             ("follower_dynamics", DYNAMICS),
             ("disturbance", DISTURBANCES),
             ("initial", INITIAL),
-            ("disturbed", ("leader", "all", "followers")),
+            ("disturbed", DISTURBED),
         ):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
@@ -170,6 +191,11 @@ class FormationConfig:
         m = self.T / sd
         if abs(m - round(m)) > 1e-9 or round(m) < 1:
             raise ValueError(f"step_dt must divide T={self.T!r}, got step_dt={sd!r}")
+        if self.max_steps < 1:
+            raise ValueError(
+                f"episode_seconds must last at least one step (step_dt={sd!r}), "
+                f"got episode_seconds={self.episode_seconds!r}"
+            )
         for name in ("v_range", "w_range"):
             lo, hi = (float(x) for x in getattr(self, name))
             check_finite(f"{name}[0]", lo)
@@ -204,6 +230,37 @@ class FormationConfig:
             self.n_followers > 0 and self.follower_action == "torque"
         )
         return 0.01 if torque else self.T
+
+    def robot_kind(self, role: Role) -> str:
+        """The robot model name of ``role`` ("leader" or "follower"), from :data:`ROBOT_KINDS`."""
+        if role == "leader":
+            return ROBOT_KINDS[("leader", self.leader_action, "torque")]
+        return ROBOT_KINDS[("follower", self.follower_action, self.follower_dynamics)]
+
+    @functools.cached_property
+    def robot_settings(self) -> RobotSettings:
+        return RobotSettings(
+            v_range=self.v_range,
+            w_range=self.w_range,
+            u_max=self.u_max,
+            nominal=self.plant,
+            loop=self.loop_config,
+            physics_substeps=self.physics_substeps,
+            kinematic_substeps=self.kinematic_substeps,
+        )
+
+    @functools.cached_property
+    def leader_robot(self) -> RobotModel:
+        """The leader's robot model (built once per config)."""
+        return make_robot(self.robot_kind("leader"), self.robot_settings)
+
+    @functools.cached_property
+    def follower_robot(self) -> RobotModel:
+        """The followers' robot model (built once per config)."""
+        return make_robot(self.robot_kind("follower"), self.robot_settings)
+
+    def robot(self, role: Role) -> RobotModel:
+        return self.leader_robot if role == "leader" else self.follower_robot
 
     @property
     def max_steps(self) -> int:

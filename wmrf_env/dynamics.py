@@ -24,6 +24,9 @@ from wmrf_env.params import RobotParams
 POSE_DIM = 3
 STATE_DIM = 6
 X, Y, THETA, XV, V, W = range(6)
+POSE = slice(X, THETA + 1)  # robot_state[..., POSE] -> [x, y, theta]
+VEL = slice(V, W + 1)  # robot_state[..., VEL] -> [v, omega]
+Z = [XV, THETA]  # robot_state[..., Z] -> z = [x_v, theta] of eq. (22)
 
 Method = str
 INTEGRATORS = ("rk4", "euler")

@@ -2,14 +2,15 @@
 
 ``FormationEngine`` advances B environments of one leader and n followers by one env step
 ``step_dt`` from physical commands. It owns the state arrays, the per-episode random draws
-(disturbances, parameter mismatch, initial offsets; all from a Generator passed in) and the
-inner velocity loop (the paper's ATSMC, eqs. (24)-(27)) of torque-level robots. The env
-classes translate actions and observations around it.
+(disturbances, parameter mismatch, initial offsets; all from a Generator passed in) and
+calls one robot model per role (:mod:`wmrf_env.robots`, named by the config) to advance the
+robots. The env classes translate actions and observations around it.
 
 State arrays (leading axis B):
 ``t`` (B,) s; ``leader`` (B, 6) and ``followers`` (B, n, 6) robot states
 ``[x, y, theta, x_v, v, w]`` (see :mod:`wmrf_env.dynamics`; kinematic followers store their
-commanded ``[v, w]`` in the last two columns).
+commanded ``[v, w]`` in the last two columns); ``leader_aux`` and ``follower_aux``: what the
+robot models carry between steps (e.g. the ATSMC integrators of a velocity-tracked robot).
 """
 
 from __future__ import annotations
@@ -18,8 +19,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from baselines.atsmc import ATSMC, ATSMCState
-from baselines.reference import LeaderLoopState, leader_period
 from wmrf_env.config import FormationConfig, make_trajectory
 from wmrf_env.disturbances import (
     Disturbance,
@@ -29,23 +28,11 @@ from wmrf_env.disturbances import (
     assign_rows,
     sample_disturbance,
 )
-from wmrf_env.dynamics import initial_robot_state, step_kinematics, step_robot
+from wmrf_env.dynamics import POSE, initial_robot_state
 from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation, wrap_angle
 from wmrf_env.params import RobotParams
+from wmrf_env.robots import PlantArrays, RobotModel, StepContext
 from wmrf_env.trajectories import ReferenceSample
-
-
-class PlantArrays(NamedTuple):
-    """Per-robot plant parameters as arrays (duck-types :class:`RobotParams` for the physics)."""
-
-    inertia_diag: np.ndarray  # (..., 2)
-    d: np.ndarray  # (...,)
-
-
-def _rows(x: PlantArrays | RobotParams, i):
-    if isinstance(x, RobotParams):
-        return x
-    return PlantArrays(x.inertia_diag[i], x.d[i])
 
 
 class Derived(NamedTuple):
@@ -75,24 +62,21 @@ class FormationEngine:
         self.dt = cfg.resolved_step_dt
         self.slots = cfg.slots
         self.model = cfg.plant
-        self.loop = ATSMC(self.model.inertia_diag, cfg.loop_config)
-        self.n_inner = int(round(self.dt / cfg.inner_dt))
+        self.leader_model: RobotModel = cfg.leader_robot
+        self.follower_model: RobotModel = cfg.follower_robot
         B, n = self.B, self.n
         self.k = np.zeros(B, dtype=np.int64)  # steps since reset; t = k * step_dt exactly
         self.t = np.zeros(B)
         self.leader = np.zeros((B, 6))
         self.followers = np.zeros((B, n, 6))
-        self.l_ctrl = ATSMCState(np.zeros((B, 2)), np.zeros((B, 2)))
-        self.l_zd = np.zeros((B, 2))
-        self.l_vd = np.zeros((B, 2))
-        self.f_ctrl = ATSMCState(np.zeros((B, n, 2)), np.zeros((B, n, 2)))
-        self.f_zd = np.zeros((B, n, 2))
-        self.f_vd = np.zeros((B, n, 2))
+        self.leader_aux = self.leader_model.initial_aux(self.leader)
+        self.follower_aux = self.follower_model.initial_aux(self.followers)
         self.trajectories = [make_trajectory(cfg.trajectory, np.random.default_rng(0))] * B
         self.leader_plant: PlantArrays | RobotParams = cfg.plant
         self.follower_plant: PlantArrays | RobotParams = cfg.plant
         self.leader_dist: Disturbance = NoDisturbance()
         self.follower_dist: Disturbance = NoDisturbance()
+        self.leader_torque_offset: np.ndarray | None = None  # (B, 2) N, see set_torque_offset
         self.stats = StepStats(
             np.zeros((B, 2)), np.zeros((B, 2)), np.zeros((B, n, 2)), np.zeros((B, n, 2))
         )
@@ -133,10 +117,10 @@ class FormationEngine:
         self.k[idx] = 0
         self.leader[idx] = initial_robot_state(lpose)
         self.followers[idx] = initial_robot_state(fposes)
-        for arr in (*self.l_ctrl, *self.f_ctrl, self.l_vd, self.f_vd):
-            arr[idx] = 0.0
-        self.l_zd[idx] = self.leader[idx][:, [3, 2]]
-        self.f_zd[idx] = self.followers[idx][..., [3, 2]]
+        self.leader_model.reset_aux(self.leader_aux, self.leader, idx)
+        self.follower_model.reset_aux(self.follower_aux, self.followers, idx)
+        if self.leader_torque_offset is not None:
+            self.leader_torque_offset[idx] = 0.0
         self._draw_disturbances(rng, idx)
         self._derived = None
 
@@ -221,10 +205,10 @@ class FormationEngine:
             else:
                 ref = self._reference_rows(self.t, rows)
                 ahead = self._reference_rows(self.t + self.cfg.lookahead, rows)
-            e = self.leader[:, :3] - ref.pose
+            e = self.leader[:, POSE] - ref.pose
             e[:, 2] = wrap_angle(e[:, 2])
             X = poses_to_formation(
-                self.leader[:, None, :3], self.followers[..., :3], self._leader_d()
+                self.leader[:, None, POSE], self.followers[..., POSE], self._leader_d()
             )
             fe = formation_error(X, self.slots[None])
             self._derived = Derived(ref, ahead, e, X, fe)
@@ -242,176 +226,75 @@ class FormationEngine:
         return self.derived().formation_error
 
     # -- one env step ----------------------------------------------------------------------
-    def step(
-        self,
-        leader_cmd: np.ndarray,
-        follower_cmd: np.ndarray,
-        leader_torque_offset: np.ndarray | None = None,
-    ) -> StepStats:
+    def set_torque_offset(self, offset: np.ndarray | None) -> None:
+        """Hold ``offset`` (B, 2) N on the leader's torque from the next step on (``None``:
+        none). It is added to the torque command of a torque robot, or inside the inner loop
+        of a velocity-tracked one, before the actuator limit; a new episode resets a row's
+        offset to zero. A robot model without a torque input refuses it."""
+        if offset is None:
+            self.leader_torque_offset = None
+            return
+        if not self.leader_model.force_input:
+            raise ValueError(f"the {self.leader_model.name!r} leader has no torque input")
+        off = np.asarray(offset, dtype=float).reshape(self.B, 2)
+        if not np.all(np.isfinite(off)):
+            raise ValueError(f"leader torque offset must be finite, got {off.tolist()}")
+        self.leader_torque_offset = off.copy()
+
+    def step(self, leader_cmd: np.ndarray, follower_cmd: np.ndarray) -> StepStats:
         """Advance every env by ``step_dt`` from physical commands.
 
-        ``leader_cmd`` (B, 2): ``[v, w]`` (velocity mode) or ``[u1, u2]`` (torque mode);
-        ``follower_cmd`` (B, n, 2) likewise. ``leader_torque_offset`` (B, 2) is added to the
-        leader's inner-loop torque (velocity mode) or to its torque command.
+        ``leader_cmd`` (B, 2) and ``follower_cmd`` (B, n, 2): ``[v, w]`` or ``[u1, u2]`` as
+        the role's robot model takes them.
         """
         dt = self.dt
-        lu, lF = self._step_leader(np.asarray(leader_cmd, float), leader_torque_offset)
+        lctx = StepContext(
+            self.t, dt, self.leader_plant, self.leader_dist, self.leader_torque_offset
+        )
+        lcmd = np.asarray(leader_cmd, float)
+        lstep = self.leader_model.step(self.leader, self.leader_aux, lcmd, lctx)
+        self.leader, self.leader_aux = lstep.robot, lstep.aux
         if self.n:
-            fu, fF = self._step_followers(np.asarray(follower_cmd, float))
+            t = np.broadcast_to(self.t[:, None], self.followers.shape[:2])
+            fctx = StepContext(t, dt, self.follower_plant, self.follower_dist)
+            fcmd = np.asarray(follower_cmd, float)
+            fstep = self.follower_model.step(self.followers, self.follower_aux, fcmd, fctx)
+            self.followers, self.follower_aux = fstep.robot, fstep.aux
+            fu, fF = fstep.u, fstep.F
         else:
             fu = fF = np.zeros((self.B, 0, 2))
         self.k = self.k + 1
         self.t = self.k * dt
         self._derived = None
-        self.stats = StepStats(lu, lF, fu, fF)
+        self.stats = StepStats(lstep.u, lstep.F, fu, fF)
         return self.stats
 
-    def _step_leader(self, cmd, offset):
-        cfg, B = self.cfg, self.B
-        plant = self.leader_plant
-        if cfg.leader_action == "velocity":
-            n_in = self.n_inner
-            log = {k: np.empty((n_in,) + ((B,) if B > 1 else ()) + (2,)) for k in ("u", "F_bar")}
-            log.update({k: _NullRows() for k in ("u_raw", "s", "F_hat", "vel", "vd")})
-            if B == 1:  # unbatched: the scalar fast path of leader_period
-                loop = LeaderLoopState(
-                    self.leader[0],
-                    ATSMCState(*(a[0] for a in self.l_ctrl)),
-                    self.l_zd[0],
-                    self.l_vd[0],
-                )
-                out = leader_period(
-                    loop,
-                    cmd[0],
-                    self.t[0],
-                    self.dt,
-                    self.loop,
-                    _rows(plant, 0),
-                    _Row(self.leader_dist, 0),
-                    torque_offset=None if offset is None else offset[0],
-                    log=log,
-                )
-                self.leader[0] = out.robot
-                self.l_ctrl.E[0], self.l_ctrl.F_hat[0] = out.ctrl
-                self.l_zd[0], self.l_vd[0] = out.z_d, out.vd_prev
-                return log["u"].mean(0)[None], log["F_bar"].mean(0)[None]
-            loop = LeaderLoopState(self.leader, self.l_ctrl, self.l_zd, self.l_vd)
-            out = leader_period(
-                loop,
-                cmd,
-                self.t,
-                self.dt,
-                self.loop,
-                plant,
-                self.leader_dist,
-                torque_offset=offset,
-                log=log,
-            )
-            self.leader, self.l_zd, self.l_vd = out.robot, out.z_d, out.vd_prev
-            self.l_ctrl = out.ctrl
-            return log["u"].mean(0), log["F_bar"].mean(0)
-        u = np.clip(cmd if offset is None else cmd + offset, -np.array(cfg.u_max), cfg.u_max)
-        self.leader, F = _hold_torque(
-            self.leader, u, self.t, self.dt, cfg.physics_substeps, plant, self.leader_dist
-        )
-        return u, F
-
-    def _step_followers(self, cmd):
-        cfg = self.cfg
-        if cfg.follower_dynamics == "kinematic":
-            d = self.follower_plant.d
-            pose = step_kinematics(
-                self.followers[..., :3], cmd, self.dt, d, substeps=cfg.kinematic_substeps
-            )
-            self.followers[..., :3] = pose
-            self.followers[..., 3] += self.dt * cmd[..., 0]
-            self.followers[..., 4:6] = cmd
-            z = np.zeros_like(cmd)
-            return z, z
-        t = np.broadcast_to(self.t[:, None], self.followers.shape[:2])
-        if cfg.follower_action == "velocity":
-            n_in = self.n_inner
-            log = {k: np.empty((n_in,) + self.followers.shape[:2] + (2,)) for k in ("u", "F_bar")}
-            log.update({k: _NullRows() for k in ("u_raw", "s", "F_hat", "vel", "vd")})
-            loop = LeaderLoopState(self.followers, self.f_ctrl, self.f_zd, self.f_vd)
-            out = leader_period(
-                loop, cmd, t, self.dt, self.loop, self.follower_plant, self.follower_dist, log=log
-            )
-            self.followers, self.f_zd, self.f_vd = out.robot, out.z_d, out.vd_prev
-            self.f_ctrl = out.ctrl
-            return log["u"].mean(0), log["F_bar"].mean(0)
-        u = np.clip(cmd, -np.array(cfg.u_max), cfg.u_max)
-        self.followers, F = _hold_torque(
-            self.followers,
-            u,
-            t,
-            self.dt,
-            cfg.physics_substeps,
-            self.follower_plant,
-            self.follower_dist,
-        )
-        return u, F
+    def leader_estimate(self) -> np.ndarray:
+        """The leader model's own disturbance estimate (B, 2) N (zeros without one)."""
+        return self.leader_model.disturbance_estimate(self.leader_aux, (self.B,))
 
     # -- snapshots (for divergence handling and autoreset) ---------------------------------
+    _SNAPSHOT = ("t", "k", "leader", "followers")
+
     def snapshot(self) -> dict:
-        return {
-            "t": self.t.copy(),
-            "k": self.k.copy(),
-            "leader": self.leader.copy(),
-            "followers": self.followers.copy(),
-            "l_ctrl": tuple(a.copy() for a in self.l_ctrl),
-            "l_zd": self.l_zd.copy(),
-            "l_vd": self.l_vd.copy(),
-            "f_ctrl": tuple(a.copy() for a in self.f_ctrl),
-            "f_zd": self.f_zd.copy(),
-            "f_vd": self.f_vd.copy(),
-        }
+        snap: dict = {k: getattr(self, k).copy() for k in self._SNAPSHOT}
+        snap["leader_aux"] = tuple(a.copy() for a in self.leader_aux)
+        snap["follower_aux"] = tuple(a.copy() for a in self.follower_aux)
+        return snap
 
     def restore_rows(self, snap: dict, rows: np.ndarray) -> None:
         """Put back the state of envs ``rows`` from ``snap`` (after a non-finite step)."""
-        for k in ("t", "k", "leader", "followers", "l_zd", "l_vd", "f_zd", "f_vd"):
+        for k in self._SNAPSHOT:
             getattr(self, k)[rows] = snap[k][rows]
-        for k in ("l_ctrl", "f_ctrl"):
+        for k in ("leader_aux", "follower_aux"):
             for cur, old in zip(getattr(self, k), snap[k]):
                 cur[rows] = old[rows]
         self._derived = None
 
     def finite_rows(self) -> np.ndarray:
         ok = np.isfinite(self.leader).all(-1) & np.isfinite(self.followers).all((-1, -2))
-        ok &= np.isfinite(self.l_ctrl.F_hat).all(-1) & np.isfinite(self.f_ctrl.F_hat).all((-1, -2))
+        for a in self.leader_aux:
+            ok &= np.isfinite(a).all(-1)
+        for a in self.follower_aux:
+            ok &= np.isfinite(a).all((-1, -2))
         return ok
-
-
-class _NullRows:
-    """A log sink that drops what is written to it."""
-
-    def __setitem__(self, key, value) -> None:
-        pass
-
-
-class _Row(Disturbance):
-    """Row ``i`` of a batched disturbance, for the unbatched fast path."""
-
-    def __init__(self, inner: Disturbance, i: int) -> None:
-        self.inner, self.i = inner, i
-        self.velocity_dependent = inner.velocity_dependent
-
-    def __call__(self, t, vel):
-        t = np.asarray(t, dtype=float)
-        v = np.asarray(vel, dtype=float)
-        batch_vel = np.broadcast_to(v[..., None, :], v.shape[:-1] + (1, 2))
-        out = self.inner(t[..., None], batch_vel)
-        if out.shape[-2] == 1:
-            return out[..., 0, :]
-        return out[..., self.i, :]
-
-
-def _hold_torque(state, u, t, dt, substeps, plant, dist):
-    """Torque held over ``dt``; the disturbance is sampled at each substep start."""
-    h = dt / substeps
-    Fsum = np.zeros_like(u)
-    for j in range(substeps):
-        F = dist(t + j * h, state[..., 4:6])
-        Fsum += F
-        state = step_robot(state, u, F, h, plant)
-    return state, Fsum / substeps

@@ -28,6 +28,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.vector import VectorEnv, VectorWrapper
+from gymnasium.vector.utils import batch_space
+from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from wmrf_env._validation import check_int, check_nonnegative
 from wmrf_env.vector import FormationVectorEnv
@@ -61,9 +64,9 @@ class _ResidualCore:
     """Reference policy + combination rule for B envs of one formation config."""
 
     def __init__(self, env_config, residual: ResidualConfig, batch: int) -> None:
-        from baselines.atsmc import ATSMCConfig
         from baselines.mpc import MPCConfig
         from baselines.policy import ReferencePolicy
+        from wmrf_env.robots.atsmc import ATSMCConfig
 
         cfg = env_config
         self.cfg, self.res, self.B = cfg, residual, batch
@@ -131,22 +134,29 @@ class _ResidualCore:
         return out, offset, info
 
 
+def _augmented_box(space: spaces.Box, k: int) -> spaces.Box:
+    """``space`` with ``k`` more entries in [-1, 1] (the reference's normalised actions)."""
+    low = np.concatenate([space.low, -np.ones(k, np.float32)])
+    high = np.concatenate([space.high, np.ones(k, np.float32)])
+    return spaces.Box(low, high, dtype=np.float32)
+
+
 class ResidualEnv(gym.Wrapper):
     """Residual wrapper for ``LeaderTrackingEnv`` / ``FormationEnv`` (Gymnasium).
 
     The agent's action (same space as the env's) is the residual. Observations gain the
-    reference's normalised actions when ``observe_reference``.
+    reference's normalised actions when ``observe_reference``. The executed action goes
+    through every wrapper below this one (time limits, reward transforms, checkers); a
+    torque offset is set on the base env as a held input
+    (:meth:`~wmrf_env.envs.formation_env.LeaderTrackingEnv.set_leader_torque_offset`).
     """
 
     def __init__(self, env: gym.Env, residual: ResidualConfig | None = None) -> None:
         super().__init__(env)
         self.res = residual or ResidualConfig()
-        base = env.unwrapped
-        self.core = _ResidualCore(base.config, self.res, 1)
+        self.core = _ResidualCore(env.unwrapped.config, self.res, 1)  # type: ignore[attr-defined]
         n_ref = 2 * self.core.R if self.res.observe_reference else 0
-        low = np.concatenate([env.observation_space.low, -np.ones(n_ref, np.float32)])
-        high = np.concatenate([env.observation_space.high, np.ones(n_ref, np.float32)])
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = _augmented_box(env.observation_space, n_ref)  # type: ignore[arg-type]
         self.action_space = env.action_space
 
     def _aug(self, obs):
@@ -158,51 +168,48 @@ class ResidualEnv(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.core.policy.reset()
-        self.core.reference(self.env.unwrapped.full_state())
+        self.core.reference(self.env.unwrapped.full_state())  # type: ignore[attr-defined]
         return self._aug(obs), info
 
     def step(self, action):
         out, offset, rinfo = self.core.combine(action)
-        obs, r, term, trunc, info = self.env.unwrapped.step(
-            out.reshape(-1), leader_torque_offset=offset
-        )
+        base = self.env.unwrapped
+        if self.core.offset_leader:
+            base.set_leader_torque_offset(offset)  # type: ignore[attr-defined]
+        obs, r, term, trunc, info = self.env.step(out.reshape(-1))
         info = dict(info, **{k: v[0] for k, v in rinfo.items()})
         if not (term or trunc):
-            self.core.reference(self.env.unwrapped.full_state())
+            self.core.reference(base.full_state())  # type: ignore[attr-defined]
         return self._aug(obs), r, term, trunc, info
 
 
-class ResidualParallelEnv:
+class ResidualParallelEnv(BaseParallelWrapper):
     """Residual wrapper for the PettingZoo ``FormationParallelEnv``: each agent's action is
-    its residual."""
+    its residual. The executed actions go through every wrapper below this one."""
 
     def __init__(self, env, residual: ResidualConfig | None = None) -> None:
-        self.env = env
+        super().__init__(env)
         self.res = residual or ResidualConfig()
-        self.core = _ResidualCore(env.config, self.res, 1)
-        self.possible_agents = env.possible_agents
-        self.metadata = env.metadata
+        self.core = _ResidualCore(env.unwrapped.config, self.res, 1)
         k = 2 * self.core.R if self.res.observe_reference else 0
-        self._obs_spaces = {}
-        for a in self.possible_agents:
-            sp = env.observation_space(a)
-            low = np.concatenate([sp.low, -np.ones(k, np.float32)])
-            high = np.concatenate([sp.high, np.ones(k, np.float32)])
-            self._obs_spaces[a] = spaces.Box(low, high, dtype=np.float32)
+        self._obs_spaces = {
+            a: _augmented_box(env.observation_space(a), k) for a in env.possible_agents
+        }
 
     @property
     def agents(self):
         return self.env.agents
 
     @property
-    def unwrapped(self):
-        return self.env
+    def possible_agents(self):
+        return self.env.possible_agents
+
+    @property
+    def metadata(self):
+        return self.env.metadata
 
     def observation_space(self, agent):
         return self._obs_spaces[agent]
-
-    def action_space(self, agent):
-        return self.env.action_space(agent)
 
     def _aug(self, obs):
         if not self.res.observe_reference:
@@ -213,50 +220,70 @@ class ResidualParallelEnv:
     def reset(self, seed=None, options=None):
         obs, infos = self.env.reset(seed=seed, options=options)
         self.core.policy.reset()
-        self.core.reference(self.env.full_state())
+        self.core.reference(self.env.unwrapped.full_state())
         return self._aug(obs), infos
 
     def step(self, actions):
-        res = np.stack([np.asarray(actions[a], dtype=float) for a in self.possible_agents])
+        agents = self.possible_agents
+        res = np.stack([np.asarray(actions[a], dtype=float) for a in agents])
         out, offset, rinfo = self.core.combine(res)
-        acts = {a: out[0, i] for i, a in enumerate(self.possible_agents)}
-        obs, rew, term, trunc, infos = self.env.step(acts, leader_torque_offset=offset)
-        for i, a in enumerate(self.possible_agents):
+        base = self.env.unwrapped
+        if self.core.offset_leader:
+            base.set_leader_torque_offset(offset)
+        acts = {a: out[0, i] for i, a in enumerate(agents)}
+        obs, rew, term, trunc, infos = self.env.step(acts)
+        for i, a in enumerate(agents):
             infos[a] = dict(infos[a], **{k: v[0, i] for k, v in rinfo.items()})
         if self.env.agents:
-            self.core.reference(self.env.full_state())
+            self.core.reference(base.full_state())
         return self._aug(obs), rew, term, trunc, infos
 
-    def state(self):
-        return self.env.state()
-
     def full_state(self):
-        return self.env.full_state()
+        return self.env.unwrapped.full_state()
 
 
-class ResidualVectorEnv:
+class ResidualVectorEnv(VectorWrapper):
     """Residual wrapper around B batched envs (same-step autoreset), for training.
 
-    ``step(residuals (B, A))`` returns ``(obs, rewards, terminated, truncated, infos)`` like
-    ``FormationVectorEnv``; :meth:`as_sb3` gives an SB3 ``VecEnv``.
+    ``ResidualVectorEnv(venv, residual)`` wraps a :class:`~wmrf_env.vector.FormationVectorEnv`
+    (possibly wrapped) built with ``autoreset_mode="same_step"``;
+    ``ResidualVectorEnv(num_envs, residual, **env_kwargs)`` builds that env. ``step(residuals
+    (B, A))`` returns ``(obs, rewards, terminated, truncated, infos)`` like the wrapped env;
+    :meth:`as_sb3` gives an SB3 ``VecEnv``.
     """
 
     def __init__(
-        self, num_envs: int, residual: ResidualConfig | None = None, **env_kwargs: Any
+        self,
+        env: VectorEnv | int,
+        residual: ResidualConfig | None = None,
+        **env_kwargs: Any,
     ) -> None:
-        env_kwargs["autoreset_mode"] = "same_step"
-        self.venv = FormationVectorEnv(num_envs, **env_kwargs)
+        if isinstance(env, VectorEnv):
+            if env_kwargs:
+                raise TypeError(
+                    f"env keywords {sorted(env_kwargs)} apply only when building the env "
+                    "(pass num_envs instead of an env)"
+                )
+            venv = env
+        else:
+            env_kwargs["autoreset_mode"] = "same_step"
+            venv = FormationVectorEnv(env, **env_kwargs)
+        base = venv.unwrapped
+        if not isinstance(base, FormationVectorEnv) or base.autoreset != "same_step":
+            raise ValueError(
+                "ResidualVectorEnv needs a FormationVectorEnv with autoreset_mode='same_step'"
+            )
+        super().__init__(venv)
+        self.venv = venv
+        self.base = base
+        self.config = base.config
         self.res = residual or ResidualConfig()
-        self.core = _ResidualCore(self.venv.config, self.res, num_envs)
-        self.num_envs = num_envs
+        self.core = _ResidualCore(base.config, self.res, venv.num_envs)
         k = 2 * self.core.R if self.res.observe_reference else 0
-        sp = self.venv.single_observation_space
-        self.single_observation_space = spaces.Box(
-            np.concatenate([sp.low, -np.ones(k, np.float32)]),
-            np.concatenate([sp.high, np.ones(k, np.float32)]),
-            dtype=np.float32,
-        )
-        self.single_action_space = self.venv.single_action_space
+        self.single_observation_space = _augmented_box(venv.single_observation_space, k)  # type: ignore[arg-type]
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.single_action_space = venv.single_action_space
+        self.action_space = venv.action_space
 
     def _aug(self, obs):
         if not self.res.observe_reference:
@@ -264,17 +291,17 @@ class ResidualVectorEnv:
         ref = np.clip(self.core.a_ref.reshape(self.num_envs, -1), -1, 1).astype(np.float32)
         return np.concatenate([obs, ref], axis=1)
 
-    def reset(self, seed=None):
-        obs, info = self.venv.reset(seed=seed)
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
         self.core.policy.reset()
-        self.core.reference(self.venv.full_state())
+        self.core.reference(self.base.full_state())
         return self._aug(obs), info
 
-    def step(self, residuals):
-        out, offset, rinfo = self.core.combine(residuals)
-        obs, r, term, trunc, info = self.venv.step(
-            out.reshape(self.num_envs, -1), leader_torque_offset=offset
-        )
+    def step(self, actions):
+        out, offset, rinfo = self.core.combine(actions)
+        if self.core.offset_leader:
+            self.base.set_leader_torque_offset(offset)
+        obs, r, term, trunc, info = self.env.step(out.reshape(self.num_envs, -1))
         done = term | trunc
         if done.any():
             self.core.policy.reset(np.flatnonzero(done))
@@ -284,9 +311,12 @@ class ResidualVectorEnv:
                     fo[i] = np.concatenate(
                         [fo[i], np.clip(self.core.a_ref[i].reshape(-1), -1, 1).astype(np.float32)]
                     )
-        self.core.reference(self.venv.full_state())
+        self.core.reference(self.base.full_state())
         info.update(rinfo)
         return self._aug(obs), r, term, trunc, info
+
+    def full_state(self):
+        return self.base.full_state()
 
     def as_sb3(self):
         from wmrf_env.sb3 import ResidualSB3VecEnv

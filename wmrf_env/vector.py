@@ -1,10 +1,10 @@
 """Natively batched formation environments: B envs in one set of numpy arrays.
 
 :class:`FormationVectorEnv` is a Gymnasium ``VectorEnv`` for the single-agent views
-(``view="leader"`` = ``LeaderTracking-v0``, ``view="formation"`` = ``Formation-v0``) and is
+(``view="leader"`` = ``LeaderTracking-v1``, ``view="formation"`` = ``Formation-v1``) and is
 each id's ``vector_entry_point``::
 
-    envs = gymnasium.make_vec("wmrf_env/Formation-v0", num_envs=64,
+    envs = gymnasium.make_vec("wmrf_env/Formation-v1", num_envs=64,
                               vectorization_mode="vector_entry_point")
 
 Autoreset (``autoreset_mode``):
@@ -114,7 +114,7 @@ class FormationVectorEnv(VectorEnv):
             "tracking_error": eng.leader_error().copy(),
             "disturbance": st.leader_F.copy(),
             "applied_input": st.leader_u.copy(),
-            "F_hat": eng.l_ctrl.F_hat.copy(),
+            "F_hat": eng.leader_estimate().copy(),
             "action_clipped": self.task.clipped.any(axis=1),
         }
         if self.task.n:
@@ -145,8 +145,14 @@ class FormationVectorEnv(VectorEnv):
         self._started = True
         return self._obs(), self._infos()
 
-    def step(self, actions, *, leader_torque_offset=None):
-        """Vector step; ``leader_torque_offset`` (B, 2) N is added to every leader's torque."""
+    def set_leader_torque_offset(self, offset) -> None:
+        """Hold ``offset`` ((B, 2) N, or None) on every leader's torque from the next step on;
+        see :meth:`wmrf_env.engine.FormationEngine.set_torque_offset`. A reset row's offset
+        returns to zero."""
+        self.task.engine.set_torque_offset(offset)
+
+    def step(self, actions):
+        """Vector step."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(actions)
@@ -162,14 +168,7 @@ class FormationVectorEnv(VectorEnv):
         resetting = self._needs_reset.copy()
         if self.autoreset == "next_step" and resetting.any():
             a = np.where(resetting[:, None], 0.0, a)
-        off = None
-        if leader_torque_offset is not None:
-            off = np.asarray(leader_torque_offset, dtype=float).reshape(B, 2)
-            if not np.all(np.isfinite(off)):
-                raise ValueError("leader_torque_offset must be finite")
-            if resetting.any() and self.autoreset == "next_step":
-                off = np.where(resetting[:, None], 0.0, off)
-        r, term, trunc, reasons = self.task.step(a.reshape(B, R, 2), off)
+        r, term, trunc, reasons = self.task.step(a.reshape(B, R, 2))
         rewards = r.sum(axis=1)
         if self.autoreset == "next_step":
             if resetting.any():
@@ -210,12 +209,12 @@ class FormationVectorEnv(VectorEnv):
 
 
 def make_leader_vec(num_envs: int = 1, **kwargs) -> FormationVectorEnv:
-    """``vector_entry_point`` of ``wmrf_env/LeaderTracking-v0``."""
+    """``vector_entry_point`` of ``wmrf_env/LeaderTracking-v1``."""
     kwargs.pop("vectorization_mode", None)
     return FormationVectorEnv(num_envs, view="leader", **kwargs)
 
 
 def make_formation_vec(num_envs: int = 1, **kwargs) -> FormationVectorEnv:
-    """``vector_entry_point`` of ``wmrf_env/Formation-v0``."""
+    """``vector_entry_point`` of ``wmrf_env/Formation-v1``."""
     kwargs.pop("vectorization_mode", None)
     return FormationVectorEnv(num_envs, view="formation", **kwargs)

@@ -20,43 +20,63 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from wmrf_env._io import atomic_write_bytes, jsonable
 from wmrf_env.bench import report
 from wmrf_env.bench.backends import BACKENDS, run_local, run_ray
 from wmrf_env.bench.controllers import DEFAULT_CONTROLLERS, resolve_controller
-from wmrf_env.bench.runner import Cell, jsonable, make_cell
+from wmrf_env.bench.runner import Cell, make_cell
 from wmrf_env.bench.suites import DEFAULT_SUITE, get_suite, suite_hash, validate_seeds
 
 
 class Progress:
-    """Cells done / total with elapsed time and ETA; redraws one line on a terminal."""
+    """Cells done / total with elapsed time and ETA.
+
+    On a terminal, a ``tqdm`` bar (redrawn in place, last cell as postfix); otherwise (a log
+    file, a pipe) one plain line per finished cell, so logs stay readable.
+    """
 
     def __init__(self, total: int, skipped: int, stream=None) -> None:
+        from tqdm import tqdm
+
         self.total, self.done = total, skipped
         self.stream = stream if stream is not None else sys.stderr
         self.t0 = time.perf_counter()
         self.ran = 0
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        # smoothing=0: ETA from the average rate of the cells run now (skipped ones excluded)
+        self.bar = tqdm(
+            total=total,
+            initial=skipped,
+            file=self.stream,
+            unit="cell",
+            smoothing=0,
+            dynamic_ncols=True,
+            disable=not self.tty,
+        )
 
     def update(self, res: dict) -> None:
         self.done += 1
         self.ran += 1
+        fails = sum(bool(e["failed"]) for e in res["episodes"])
+        tag = "error" if res["status"] == "error" else f"{fails} failed" if fails else "ok"
+        last = f"{res['controller']} x {res['scenario']}: {res['wall_s']:.1f} s, {tag}"
+        if self.tty:
+            self.bar.set_postfix_str(last, refresh=False)
+            self.bar.update(1)
+            return
         el = time.perf_counter() - self.t0
         left = self.total - self.done
         eta = el / self.ran * left
         frac = self.done / max(self.total, 1)
         bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
-        fails = sum(bool(e["failed"]) for e in res["episodes"])
-        tag = "error" if res["status"] == "error" else f"{fails} failed" if fails else "ok"
-        line = (
+        self.stream.write(
             f"[{bar}] {self.done}/{self.total} {100 * frac:3.0f}% "
-            f"{_clock(el)} elapsed, ETA {_clock(eta)} | {res['controller']} x "
-            f"{res['scenario']}: {res['wall_s']:.1f} s, {tag}"
+            f"{_clock(el)} elapsed, ETA {_clock(eta)} | {last}\n"
         )
-        if self.tty:
-            self.stream.write("\r\033[K" + line + ("\n" if left == 0 else ""))
-        else:
-            self.stream.write(line + "\n")
         self.stream.flush()
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def _clock(s: float) -> str:
@@ -65,8 +85,6 @@ def _clock(s: float) -> str:
 
 
 def atomic_write(path: Path, data: bytes | str) -> None:
-    from wmrf_env.cli import atomic_write_bytes
-
     atomic_write_bytes(path, data.encode() if isinstance(data, str) else data)
 
 
@@ -161,11 +179,15 @@ def run_bench(
         if bar:
             bar.update(res)
 
-    if todo:
-        if backend == "ray":
-            run_ray(todo, workers, on_result, address)
-        else:
-            run_local(todo, nw, on_result)
+    try:
+        if todo:
+            if backend == "ray":
+                run_ray(todo, workers, on_result, address)
+            else:
+                run_local(todo, nw, on_result)
+    finally:
+        if bar:
+            bar.close()
     ordered = [finished[c.key] for c in cells]
     rows, warnings = report.aggregates(ordered, suite_obj)
     errors = [

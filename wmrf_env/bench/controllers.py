@@ -54,7 +54,9 @@ class ControllerSpec:
             run = Path(self.options["path"])
             h.update((run / "config.json").read_bytes())
             h.update((run / self.options.get("which", "best") / "model.zip").read_bytes())
-            norm = run / self.options.get("which", "best") / "vecnormalize.pkl"
+            from training.stats_io import STATS_FILE
+
+            norm = run / self.options.get("which", "best") / STATS_FILE
             if norm.is_file():
                 h.update(norm.read_bytes())
         return h.hexdigest()
@@ -184,9 +186,9 @@ class ReferenceAgent(Agent):
     def __init__(self, cfg, options: dict, batch: int) -> None:
         import dataclasses
 
-        from baselines.atsmc import ATSMCConfig
         from baselines.mpc import MPCConfig
         from baselines.policy import ReferencePolicy
+        from wmrf_env.robots.atsmc import ATSMCConfig
 
         atsmc = dict(options.get("atsmc", {}))
         if options.get("limits"):

@@ -24,15 +24,20 @@ follower's desired centroid ``p^d_{i,k}`` (eq. (5) at ``X^d`` from the leader's 
   ``settling_time`` is the episode length.
 
 Aggregates: mean, interquartile mean (IQM: the mean of the middle 50 %, as
-``scipy.stats.trim_mean(x, 0.25)``) and 95 % percentile-bootstrap CIs, stratified by scenario
-when pooling scenarios (each bootstrap replicate resamples the seeds within each scenario).
+``scipy.stats.trim_mean(x, 0.25)``) and 95 % percentile-bootstrap CIs
+(``scipy.stats.bootstrap``, ``method="percentile"``), stratified by scenario when pooling
+scenarios (each bootstrap replicate resamples the seeds within each scenario).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+__all__ = ["aggregate", "bootstrap_ci", "episode_metrics", "iqm", "stratified_bootstrap_ci"]
+
+from collections.abc import Sequence
 
 import numpy as np
+
+from wmrf_env.stats import bootstrap_ci, iqm, stratified_bootstrap_ci
 
 SETTLE_TOL = 0.05  # m, the paper's leader error bound
 # The scalar per-episode metrics, in table order, with units.
@@ -170,33 +175,6 @@ def floor_failure(m: dict, floor: float, seconds: float) -> dict:
 
 
 # -- aggregates ------------------------------------------------------------------------------
-def iqm(x: np.ndarray, axis: int = -1) -> np.ndarray | float:
-    """Interquartile mean: mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``)."""
-    from scipy.stats import trim_mean
-
-    return trim_mean(np.asarray(x, dtype=float), 0.25, axis=axis)
-
-
-def stratified_bootstrap_ci(
-    groups: Sequence[np.ndarray],
-    stat: Callable[[np.ndarray], np.ndarray],
-    n_boot: int = 2000,
-    seed: int = 0,
-) -> tuple[float, float]:
-    """95 % percentile CI of ``stat`` over the pooled groups, resampling within each group.
-
-    ``stat`` maps a ``(n_boot, N)`` array of pooled resamples to ``(n_boot,)``.
-    """
-    groups = [np.asarray(g, dtype=float) for g in groups if len(g)]
-    if not groups:
-        return (float("nan"), float("nan"))
-    rng = np.random.default_rng(seed)
-    parts = [g[rng.integers(0, len(g), (n_boot, len(g)))] for g in groups]
-    reps = stat(np.concatenate(parts, axis=1))
-    lo, hi = np.percentile(reps, [2.5, 97.5])
-    return float(lo), float(hi)
-
-
 def aggregate(groups: Sequence[np.ndarray], n_boot: int = 2000, seed: int = 0) -> dict:
     """Mean and IQM of the pooled episodes with stratified-bootstrap 95 % CIs.
 

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from wmrf_env._io import jsonable
 from wmrf_env.bench.controllers import ControllerSpec, build
 from wmrf_env.bench.metrics import episode_metrics, floor_failure
 from wmrf_env.bench.suites import Scenario, get_suite, suite_hash
@@ -205,20 +206,6 @@ def _mpc_bounds() -> dict:
         "psi_dev": c.psi_dev_max,
         "beta": c.beta_bounds,
     }
-
-
-def jsonable(x):
-    """A JSON-ready copy: numpy scalars to Python, non-finite floats to None (JSON has no
-    NaN; None reads back as NaN), tuples to lists; recursively."""
-    if isinstance(x, dict):
-        return {k: jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        x = x.item()
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
 
 
 def failed_cell(cell: Cell, error: str, wall: float = 0.0) -> dict:

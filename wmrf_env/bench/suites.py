@@ -20,7 +20,9 @@ import json
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from wmrf_env._validation import check_nonnegative, check_positive
+from wmrf_env._validation import check_nonnegative, check_positive, parse_seeds, validate_seeds
+
+__all__ = ["parse_seeds", "validate_seeds"]  # re-exported: they live with the validators
 
 COMMON: dict[str, Any] = {"leader_action": "torque", "step_dt": 0.01, "T": 0.1}
 
@@ -82,41 +84,6 @@ class Suite:
             f"unknown scenario {name!r} in suite {self.id}; valid choices: "
             f"{', '.join(s.name for s in self.scenarios)}"
         )
-
-
-def validate_seeds(seeds, where: str = "seeds") -> tuple[int, ...]:
-    """A non-empty tuple of distinct integers >= 0, or ``ValueError`` naming the problem."""
-    if isinstance(seeds, (str, bytes)) or not hasattr(seeds, "__iter__"):
-        raise ValueError(f"{where}: seeds must be a list of integers, got {seeds!r}")
-    out = []
-    for s in seeds:
-        if isinstance(s, bool) or not isinstance(s, int) and not hasattr(s, "__index__"):
-            raise ValueError(f"{where}: seeds must be integers, got {s!r}")
-        s = int(s)
-        if s < 0 or s >= 2**63:
-            raise ValueError(f"{where}: seeds must be in [0, 2**63), got {s}")
-        out.append(s)
-    if not out:
-        raise ValueError(f"{where}: seeds must not be empty")
-    dup = sorted({s for s in out if out.count(s) > 1})
-    if dup:
-        raise ValueError(f"{where}: seeds must be distinct, repeated: {dup}")
-    return tuple(out)
-
-
-def parse_seeds(text: str) -> list[int]:
-    """``"a:b"`` (``range(a, b)``) or ``"a,b,c"``; ``ValueError`` on anything else or empty."""
-    try:
-        if ":" in text:
-            a, b = (int(x) for x in text.split(":"))
-            seeds = list(range(a, b))
-        else:
-            seeds = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"seeds must be 'a:b' or 'a,b,c', got {text!r}") from None
-    if not seeds:
-        raise ValueError(f"seeds must not be empty, got {text!r}")
-    return seeds
 
 
 def _standard_v1() -> Suite:

@@ -9,69 +9,19 @@ from __future__ import annotations
 import numpy as np
 
 from wmrf_env.config import FormationConfig
+from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.engine import FormationEngine
 from wmrf_env.formation import formation_to_pose
-
-LEADER_OBS = (
-    "e_x body (m)",
-    "e_y body (m)",
-    "e_theta (rad)",
-    "v (m/s)",
-    "w (rad/s)",
-    "v_r (m/s)",
-    "w_r (rad/s)",
-    "v_r ahead (m/s)",
-    "w_r ahead (rad/s)",
-    "previous action 0",
-    "previous action 1",
-    "episode time fraction t / episode_seconds",
-)
-FOLLOWER_OBS = (
-    "e_rho (m)",
-    "e_psi (rad)",
-    "e_beta (rad)",
-    "v_f (m/s)",
-    "w_f (rad/s)",
-    "v_l (m/s)",
-    "w_l (rad/s)",
-    "rho_d (m)",
-    "psi_d (rad)",
-    "beta_d (rad)",
-    "previous action 0",
-    "previous action 1",
+from wmrf_env.interface import (
+    FOLLOWER_OBS,
+    LEADER_OBS,
+    OBS_LIMIT,
+    StateLayout,
+    action_scale,
+    agent_names,
 )
 
-
-#: Observations and the state are clipped to +/-OBS_LIMIT (documented; only a diverging
-#: episode, which terminates, gets near it).
-OBS_LIMIT = 1e4
-
-
-def agent_names(n_followers: int) -> list[str]:
-    return ["leader_0"] + [f"follower_{i}" for i in range(n_followers)]
-
-
-class ActionScale:
-    """Affine map between normalised actions in [-1, 1] and physical commands."""
-
-    def __init__(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        self.lo = np.asarray(lo, dtype=float)
-        self.hi = np.asarray(hi, dtype=float)
-        self.center = 0.5 * (self.lo + self.hi)
-        self.half = 0.5 * (self.hi - self.lo)
-
-    def to_physical(self, a: np.ndarray) -> np.ndarray:
-        return self.center + self.half * a
-
-    def to_normalized(self, cmd: np.ndarray) -> np.ndarray:
-        return (np.asarray(cmd, dtype=float) - self.center) / self.half
-
-
-def action_scale(cfg: FormationConfig, mode: str) -> ActionScale:
-    if mode == "velocity":
-        return ActionScale([cfg.v_range[0], cfg.w_range[0]], [cfg.v_range[1], cfg.w_range[1]])
-    um = np.asarray(cfg.u_max)
-    return ActionScale(-um, um)
+__all__ = ["FOLLOWER_OBS", "LEADER_OBS", "OBS_LIMIT", "FormationTask", "check_action"]
 
 
 def check_action(name: str, a, shape: tuple[int, ...]) -> np.ndarray:
@@ -95,13 +45,14 @@ class FormationTask:
         self.engine = FormationEngine(cfg, batch)
         self.B, self.n = batch, cfg.n_followers
         self.agents = agent_names(self.n)
-        self.lscale = action_scale(cfg, cfg.leader_action)
-        self.fscale = action_scale(cfg, cfg.follower_action)
+        self.lscale = action_scale(cfg, "leader")
+        self.fscale = action_scale(cfg, "follower")
         self.prev_action = np.zeros((batch, 1 + self.n, 2))
         self.steps = np.zeros(batch, dtype=np.int64)
         self.clipped = np.zeros((batch, 1 + self.n), dtype=bool)
         self.obs_dims = (len(LEADER_OBS), len(FOLLOWER_OBS))
-        self.state_dim = 6 + 6 * self.n + 5 + 1
+        self.layout = StateLayout(self.n)
+        self.state_dim = self.layout.dim
         self.max_steps = cfg.max_steps  # truncation; a time-limit wrapper may lower it
 
     # -- reset / step ----------------------------------------------------------------------
@@ -112,7 +63,7 @@ class FormationTask:
         self.steps[sel] = 0
         self.clipped[sel] = False
 
-    def step(self, actions: np.ndarray, leader_torque_offset=None):
+    def step(self, actions: np.ndarray):
         """``actions`` (B, 1+n, 2) normalised; returns ``(rewards (B, 1+n), terminated (B,),
         truncated (B,), reasons list[str])``."""
         a = np.clip(actions, -1.0, 1.0)
@@ -120,7 +71,7 @@ class FormationTask:
         lcmd = self.lscale.to_physical(a[:, 0])
         fcmd = self.fscale.to_physical(a[:, 1:])
         snap = self.engine.snapshot()
-        self.engine.step(lcmd, fcmd, leader_torque_offset)
+        self.engine.step(lcmd, fcmd)
         self.prev_action = a
         self.steps += 1
         finite = self.engine.finite_rows()
@@ -174,7 +125,7 @@ class FormationTask:
         lo[:, 0] = c * e[:, 0] + s * e[:, 1]
         lo[:, 1] = -s * e[:, 0] + c * e[:, 1]
         lo[:, 2] = e[:, 2]
-        lo[:, 3:5] = eng.leader[:, 4:6]
+        lo[:, 3:5] = eng.leader[:, VEL]
         lo[:, 5:7] = ref.vel
         lo[:, 7:9] = ahead.vel
         lo[:, 9:11] = self.prev_action[:, 0]
@@ -182,8 +133,8 @@ class FormationTask:
         fo = np.empty((self.B, self.n, len(FOLLOWER_OBS)))
         if self.n:
             fo[..., 0:3] = eng.formation_error()
-            fo[..., 3:5] = eng.followers[..., 4:6]
-            fo[..., 5:7] = eng.leader[:, None, 4:6]
+            fo[..., 3:5] = eng.followers[..., VEL]
+            fo[..., 5:7] = eng.leader[:, None, VEL]
             fo[..., 7:10] = eng.slots[None]
             fo[..., 10:12] = self.prev_action[:, 1:]
         if cfg.obs_noise > 0.0 and rng is not None:
@@ -227,7 +178,7 @@ class FormationTask:
                     "disturbance": st.leader_F[b].copy(),
                     "applied_input": st.leader_u[b].copy(),
                     "command": self.lscale.to_physical(self.prev_action[b, 0]),
-                    "F_hat": eng.l_ctrl.F_hat[b].copy(),
+                    "F_hat": eng.leader_estimate()[b].copy(),
                     "action_clipped": bool(self.clipped[b, 0]),
                 }
             }
@@ -253,4 +204,4 @@ class FormationTask:
         if not self.n:
             return np.zeros((0, 2))
         d = eng.model.d
-        return formation_to_pose(eng.leader[b, None, :3], eng.slots, d)[:, :2]
+        return formation_to_pose(eng.leader[b, None, POSE], eng.slots, d)[:, :2]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -36,11 +37,16 @@ def _resolve_config(config: FormationConfig | None, preset: str | None, override
     return make_config(preset, **overrides)
 
 
-def _offset(value, batch: int) -> np.ndarray:
-    off = np.asarray(value, dtype=float).reshape(batch, 2)
-    if not np.all(np.isfinite(off)):
-        raise ValueError(f"leader_torque_offset must be finite, got {off.tolist()}")
-    return off
+def with_max_cycles(cfg: FormationConfig, max_cycles: int | None) -> FormationConfig:
+    """PettingZoo's ``max_cycles``: the episode length in steps, an alias of
+    ``episode_seconds = max_cycles * step_dt`` (so the time limit stays one config field)."""
+    if max_cycles is None:
+        return cfg
+    if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)):
+        raise TypeError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+    if max_cycles < 1:
+        raise ValueError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+    return dataclasses.replace(cfg, episode_seconds=int(max_cycles) * cfg.resolved_step_dt)
 
 
 class _Renderer:
@@ -183,7 +189,8 @@ class FormationParallelEnv(ParallelEnv):
     ``config`` (a :class:`~wmrf_env.config.FormationConfig`) or ``preset`` (``"random"``
     default, ``"paper"``, ``"realistic"`` or None) plus any ``FormationConfig`` field as a
     keyword; unknown keywords raise ``ValueError``. ``render_mode``: ``"rgb_array"``,
-    ``"human"`` or None.
+    ``"human"`` or None. ``max_cycles`` (PettingZoo's name): the episode length in steps, an
+    alias of ``episode_seconds = max_cycles * step_dt``.
 
     ## Example
 
@@ -195,7 +202,7 @@ class FormationParallelEnv(ParallelEnv):
 
     ## Version History
 
-    * v0: initial release.
+    * v0: initial release. ``max_cycles`` keyword added in wmrf-env 0.2.0 (no behaviour change).
     """
 
     metadata = {
@@ -211,9 +218,10 @@ class FormationParallelEnv(ParallelEnv):
         *,
         preset: str | None = "random",
         render_mode: str | None = None,
+        max_cycles: int | None = None,
         **overrides: Any,
     ) -> None:
-        self.config = _resolve_config(config, preset, overrides)
+        self.config = with_max_cycles(_resolve_config(config, preset, overrides), max_cycles)
         self.task = FormationTask(self.config, 1)
         self.possible_agents = list(self.task.agents)
         self.agents: list[str] = []
@@ -253,9 +261,14 @@ class FormationParallelEnv(ParallelEnv):
             self.render()
         return self._obs(), self.task.infos()[0]
 
-    def step(self, actions: dict[str, Any], *, leader_torque_offset=None):
-        """PettingZoo step. ``leader_torque_offset`` ([u1, u2] in N, optional) is added to the
-        leader's torque inside the step (used by the torque-level residual wrappers)."""
+    def set_leader_torque_offset(self, offset) -> None:
+        """Hold ``offset`` ([u1, u2] in N, or None for none) on the leader's torque from the
+        next step on; see :meth:`wmrf_env.engine.FormationEngine.set_torque_offset`. The
+        torque-level residual wrappers drive it; a new episode resets it to zero."""
+        self.task.engine.set_torque_offset(offset)
+
+    def step(self, actions: dict[str, Any]):
+        """PettingZoo step."""
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         missing = [a for a in self.agents if a not in actions]
@@ -266,8 +279,7 @@ class FormationParallelEnv(ParallelEnv):
                 f"missing {missing}, unknown {extra}"
             )
         arr = np.stack([check_action(a, actions[a], (2,)) for a in self.agents])[None]
-        off = None if leader_torque_offset is None else _offset(leader_torque_offset, 1)
-        r, term, trunc, reasons = self.task.step(arr, off)
+        r, term, trunc, reasons = self.task.step(arr)
         self._renderer.record()
         obs = self._obs()
         infos = self.task.infos(reasons)[0]
@@ -319,12 +331,14 @@ class _GymBase(gym.Env):
             self.render()
         return self._observation(), self._info(None)
 
-    def step(self, action, *, leader_torque_offset=None):
-        """Gymnasium step. ``leader_torque_offset`` ([u1, u2] in N, optional) is added to the
-        leader's torque inside the step (used by the torque-level residual wrappers)."""
+    def set_leader_torque_offset(self, offset) -> None:
+        """As :meth:`FormationParallelEnv.set_leader_torque_offset`."""
+        self.task.engine.set_torque_offset(offset)
+
+    def step(self, action):
+        """Gymnasium step."""
         a = check_action("the agent", action, self.action_space.shape)
-        off = None if leader_torque_offset is None else _offset(leader_torque_offset, 1)
-        r, term, trunc, reasons = self.task.step(a.reshape(1, -1, 2), off)
+        r, term, trunc, reasons = self.task.step(a.reshape(1, -1, 2))
         self._renderer.record()
         if self.render_mode == "human":
             self.render()
@@ -377,8 +391,10 @@ class LeaderTrackingEnv(_GymBase):
     ## Episode End
 
     ``terminated`` if the position error exceeds ``max_tracking_error`` (5 m) or the state is
-    non-finite (``info["termination_reason"]``); ``truncated`` at ``episode_seconds`` (40 s)
-    (``max_episode_steps`` at registration).
+    non-finite (``info["termination_reason"]``); ``truncated`` after
+    ``episode_seconds / step_dt`` steps (40 s: 4,000 steps of 10 ms in torque mode). The v1 id
+    registers no step limit of its own; the v0 id's registered 4,000 steps override the
+    configuration.
 
     ## Arguments
 
@@ -388,12 +404,14 @@ class LeaderTrackingEnv(_GymBase):
 
     >>> import gymnasium as gym
     >>> import wmrf_env  # registers the ids
-    >>> env = gym.make("wmrf_env/LeaderTracking-v0")
+    >>> env = gym.make("wmrf_env/LeaderTracking-v1")
     >>> obs, info = env.reset(seed=0)
     >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
     ## Version History
 
+    * v1: the time limit is decided by the configuration alone (``episode_seconds / step_dt``
+      steps in every action mode); v0's registered step limit overrode it.
     * v0: initial release.
     """
 
@@ -462,13 +480,15 @@ class FormationEnv(_GymBase):
 
     >>> import gymnasium as gym
     >>> import wmrf_env
-    >>> env = gym.make("wmrf_env/Formation-v0", n_followers=3, formation="wedge")
+    >>> env = gym.make("wmrf_env/Formation-v1", n_followers=3, formation="wedge")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape
     (48,)
 
     ## Version History
 
+    * v1: the time limit is decided by the configuration alone (``episode_seconds / step_dt``
+      steps in every action mode); v0's registered step limit overrode it.
     * v0: initial release.
     """
 

@@ -1,4 +1,4 @@
-"""Scalar fast path of :func:`baselines.reference.leader_period` for one unbatched robot.
+"""Scalar fast path of :func:`wmrf_env.robots.velocity_loop.leader_period` for one unbatched robot.
 
 Numpy's per-call overhead dominates an inner loop on 2-vectors (about 50 us per 1 ms step),
 so for a single robot with a time-only disturbance (precomputed for the period by numpy)

@@ -1,0 +1,152 @@
+"""What the envs, the controllers and the policies share: agent names, the layout of the
+global state, observation labels and the action scaling.
+
+Controllers and wrappers import these names from here, never from the env classes.
+
+Global state (``env.full_state()`` float64, ``env.state()`` float32), for ``n`` followers::
+
+    [ leader (6) | follower 0 (6) ... follower n-1 (6) | ref pose (3) | ref vel (2) | t (1) ]
+
+Each robot block is a robot state ``[x, y, theta, x_v, v, omega]`` whose columns are named by
+:data:`wmrf_env.dynamics.POSE`, :data:`~wmrf_env.dynamics.VEL` and
+:data:`~wmrf_env.dynamics.Z` (``[x_v, theta]``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wmrf_env.config import FormationConfig, Role
+from wmrf_env.dynamics import POSE, STATE_DIM, VEL, Z
+from wmrf_env.robots import ActionScale
+from wmrf_env.trajectories import ReferenceSample
+
+LEADER = "leader_0"
+
+LEADER_OBS = (
+    "e_x body (m)",
+    "e_y body (m)",
+    "e_theta (rad)",
+    "v (m/s)",
+    "w (rad/s)",
+    "v_r (m/s)",
+    "w_r (rad/s)",
+    "v_r ahead (m/s)",
+    "w_r ahead (rad/s)",
+    "previous action 0",
+    "previous action 1",
+    "episode time fraction t / episode_seconds",
+)
+FOLLOWER_OBS = (
+    "e_rho (m)",
+    "e_psi (rad)",
+    "e_beta (rad)",
+    "v_f (m/s)",
+    "w_f (rad/s)",
+    "v_l (m/s)",
+    "w_l (rad/s)",
+    "rho_d (m)",
+    "psi_d (rad)",
+    "beta_d (rad)",
+    "previous action 0",
+    "previous action 1",
+)
+
+#: Observations and the state are clipped to +/-OBS_LIMIT (documented; only a diverging
+#: episode, which terminates, gets near it).
+OBS_LIMIT = 1e4
+
+
+def follower_name(i: int) -> str:
+    return f"follower_{i}"
+
+
+def agent_names(n_followers: int) -> list[str]:
+    """``["leader_0", "follower_0", ...]``: the agent order of every env and policy."""
+    return [LEADER] + [follower_name(i) for i in range(n_followers)]
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Named parts of the global state of a formation with ``n`` followers."""
+
+    n: int
+
+    @property
+    def dim(self) -> int:
+        return STATE_DIM * (1 + self.n) + 6
+
+    @property
+    def leader(self) -> slice:
+        return slice(0, STATE_DIM)
+
+    @property
+    def followers(self) -> slice:
+        return slice(STATE_DIM, STATE_DIM * (1 + self.n))
+
+    @property
+    def ref_pose(self) -> slice:
+        o = STATE_DIM * (1 + self.n)
+        return slice(o, o + 3)
+
+    @property
+    def ref_vel(self) -> slice:
+        o = STATE_DIM * (1 + self.n) + 3
+        return slice(o, o + 2)
+
+    @property
+    def t(self) -> int:
+        return self.dim - 1
+
+    def split(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, ReferenceSample]:
+        """``(leader (B, 6), followers (B, n, 6), reference at t)`` of states (B, dim)."""
+        s = np.asarray(state)
+        leader = s[:, self.leader]
+        followers = s[:, self.followers].reshape(len(s), self.n, STATE_DIM)
+        ref = ReferenceSample(s[:, self.ref_pose], s[:, self.ref_vel], np.zeros((len(s), 2)))
+        return leader, followers, ref
+
+
+def action_scale(cfg: FormationConfig, role: Role) -> ActionScale:
+    """Normalised action <-> physical command of ``role``'s robot model."""
+    return cfg.robot(role).scale
+
+
+def torque_mask(cfg: FormationConfig) -> np.ndarray:
+    """(1 + n,) bool: which robots (leader first) take torque commands."""
+    lead = cfg.leader_robot.command == "torque"
+    fol = cfg.follower_robot.command == "torque"
+    return np.array([lead] + [fol] * cfg.n_followers)
+
+
+def agent_actions(
+    lscale: ActionScale, fscale: ActionScale, out: np.ndarray, unbatched: bool = False
+) -> dict[str, np.ndarray]:
+    """Physical commands ``(B, 1 + n, 2)`` as normalised actions per agent; ``unbatched``
+    drops the batch axis of B = 1."""
+    acts = {LEADER: lscale.to_normalized(out[:, 0])}
+    for i in range(out.shape[1] - 1):
+        acts[follower_name(i)] = fscale.to_normalized(out[:, 1 + i])
+    if unbatched and out.shape[0] == 1:
+        acts = {k: v[0] for k, v in acts.items()}
+    return acts
+
+
+__all__ = [
+    "agent_actions",
+    "FOLLOWER_OBS",
+    "LEADER",
+    "LEADER_OBS",
+    "OBS_LIMIT",
+    "POSE",
+    "VEL",
+    "Z",
+    "ActionScale",
+    "StateLayout",
+    "action_scale",
+    "agent_names",
+    "follower_name",
+    "torque_mask",
+]

@@ -1,0 +1,137 @@
+"""The velocity-tracked robot: a torque-level robot under the paper's ATSMC inner loop.
+
+In velocity mode the ATSMC, eqs. (24)-(27), is part of the *plant*: the env's command is
+``[v, omega]`` and every inner step (``inner_dt``, 1 ms) the loop computes the torque that
+tracks it (:func:`wmrf_env.robots.velocity_loop.leader_period`, with the command ramped over
+the step by eq. (20)).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from wmrf_env.disturbances import Disturbance
+from wmrf_env.dynamics import Z
+from wmrf_env.robots.atsmc import ATSMC, ATSMCState
+from wmrf_env.robots.base import (
+    ActionScale,
+    RobotModel,
+    RobotSettings,
+    RobotStep,
+    StepContext,
+    plant_row,
+)
+from wmrf_env.robots.velocity_loop import LeaderLoopState, inner_steps, leader_period
+
+
+class TrackerState(NamedTuple):
+    """What the inner loop carries between env steps (batch shape of the robots)."""
+
+    E: np.ndarray  # (..., 2) integral of sig^gamma(e), eq. (24)
+    F_hat: np.ndarray  # (..., 2) N, adaptive disturbance estimate, eq. (27)
+    z_d: np.ndarray  # (..., 2) [x_v^d, theta^d] at the step start
+    vd_prev: np.ndarray  # (..., 2) the previous command v^d(k-1)
+
+
+class VelocityTrackedRobot(RobotModel):
+    """``[v, omega]`` commands tracked by the ATSMC; the controller's model of ``D`` is the
+    nominal plant. The actuator limit is the loop's ``u_max`` (none by default)."""
+
+    name = "velocity_tracked"
+    command = "velocity"
+    force_input = True
+
+    def __init__(self, settings: RobotSettings) -> None:
+        super().__init__(settings)
+        self.loop = ATSMC(settings.nominal.inertia_diag, settings.loop)
+
+    @property
+    def scale(self) -> ActionScale:
+        s = self.settings
+        return ActionScale([s.v_range[0], s.w_range[0]], [s.v_range[1], s.w_range[1]])
+
+    def initial_aux(self, robot: np.ndarray) -> TrackerState:
+        shape = robot.shape[:-1] + (2,)
+        return TrackerState(np.zeros(shape), np.zeros(shape), robot[..., Z], np.zeros(shape))
+
+    def reset_aux(self, aux: tuple, robot: np.ndarray, idx) -> None:
+        assert isinstance(aux, TrackerState)
+        aux.E[idx] = 0.0
+        aux.F_hat[idx] = 0.0
+        aux.vd_prev[idx] = 0.0
+        aux.z_d[idx] = robot[idx][..., Z]
+
+    def disturbance_estimate(self, aux: tuple, batch_shape: tuple[int, ...]) -> np.ndarray:
+        assert isinstance(aux, TrackerState)
+        return aux.F_hat
+
+    def step(
+        self, robot: np.ndarray, aux: tuple, command: np.ndarray, ctx: StepContext
+    ) -> RobotStep:
+        assert isinstance(aux, TrackerState)
+        t, dt, plant, disturbance, torque_offset = ctx
+        n_in = inner_steps(dt, self.settings.loop.dt)
+        batch = robot.shape[:-1]
+        single = batch == (1,)  # one robot: the scalar fast path of leader_period
+        log_shape = (n_in,) + (() if single else batch) + (2,)
+        log = {k: np.empty(log_shape) for k in ("u", "F_bar")}
+        log.update({k: _NullRows() for k in ("u_raw", "s", "F_hat", "vel", "vd")})
+        if single:
+            ctrl = ATSMCState(aux.E[0], aux.F_hat[0])
+            loop = LeaderLoopState(robot[0], ctrl, aux.z_d[0], aux.vd_prev[0])
+            out = leader_period(
+                loop,
+                command[0],
+                t[0],
+                dt,
+                self.loop,
+                plant_row(plant, 0),  # type: ignore[arg-type]
+                _Row(disturbance, 0),
+                torque_offset=None if torque_offset is None else torque_offset[0],
+                log=log,  # type: ignore[arg-type]
+            )
+            new_robot = out.robot[None]
+            new_aux = TrackerState(
+                out.ctrl.E[None], out.ctrl.F_hat[None], out.z_d[None], out.vd_prev[None]
+            )
+            return RobotStep(new_robot, new_aux, log["u"].mean(0)[None], log["F_bar"].mean(0)[None])
+        loop = LeaderLoopState(robot, ATSMCState(aux.E, aux.F_hat), aux.z_d, aux.vd_prev)
+        out = leader_period(
+            loop,
+            command,
+            t,
+            dt,
+            self.loop,
+            plant,  # type: ignore[arg-type]
+            disturbance,
+            torque_offset=torque_offset,
+            log=log,  # type: ignore[arg-type]
+        )
+        new_aux = TrackerState(out.ctrl.E, out.ctrl.F_hat, out.z_d, out.vd_prev)
+        return RobotStep(out.robot, new_aux, log["u"].mean(0), log["F_bar"].mean(0))
+
+
+class _NullRows:
+    """A log sink that drops what is written to it."""
+
+    def __setitem__(self, key, value) -> None:
+        pass
+
+
+class _Row(Disturbance):
+    """Row ``i`` of a batched disturbance, for the unbatched fast path."""
+
+    def __init__(self, inner: Disturbance, i: int) -> None:
+        self.inner, self.i = inner, i
+        self.velocity_dependent = inner.velocity_dependent
+
+    def __call__(self, t, vel):
+        t = np.asarray(t, dtype=float)
+        v = np.asarray(vel, dtype=float)
+        batch_vel = np.broadcast_to(v[..., None, :], v.shape[:-1] + (1, 2))
+        out = self.inner(t[..., None], batch_vel)
+        if out.shape[-2] == 1:
+            return out[..., 0, :]
+        return out[..., self.i, :]
