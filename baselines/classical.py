@@ -39,7 +39,7 @@ from wmrf_env._validation import check_nonnegative, check_positive
 from wmrf_env.config import FormationConfig
 from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.formation import formation_to_pose, wrap_angle
-from wmrf_env.interface import StateLayout, action_scale, agent_actions, agent_names, torque_mask
+from wmrf_env.interface import FormationPolicyBase
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ def kanayama(pose, ref_pose, ref_vel, cfg: ClassicalConfig) -> np.ndarray:
     return np.stack([v, w], axis=-1)
 
 
-class ClassicalPolicy:
+class ClassicalPolicy(FormationPolicyBase):
     """Kinematic tracking + PI velocity loops for ``batch`` formation envs.
 
     Same calling convention as :class:`baselines.policy.ReferencePolicy`: it reads the global
@@ -90,20 +90,12 @@ class ClassicalPolicy:
     def __init__(
         self, config: FormationConfig, gains: ClassicalConfig | None = None, *, batch: int = 1
     ) -> None:
-        self.cfg = cfg = config
+        self._bind(cfg := config, batch)
         self.gains = gains or ClassicalConfig()
-        self.batch = batch
-        self.n = cfg.n_followers
-        self.agents = agent_names(self.n)
-        self.dt = cfg.resolved_step_dt
         self.slots = cfg.slots
         self.D = np.asarray(cfg.plant.inertia_diag, dtype=float)
         self.d = float(cfg.plant.d)
         self.u_max = np.asarray(cfg.u_max, dtype=float)
-        self.torque = torque_mask(cfg)
-        self.lscale = action_scale(cfg, "leader")
-        self.fscale = action_scale(cfg, "follower")
-        self.layout = StateLayout(self.n)
         self.reset()
 
     def reset(self, envs=None) -> None:
@@ -145,10 +137,3 @@ class ClassicalPolicy:
         windup = (u_raw != u) & (np.sign(err) == np.sign(u_raw))
         self.integral = np.where(windup, self.integral, self.integral + err * self.dt)
         return np.where(self.torque[None, :, None], u, vc)
-
-    def __call__(
-        self, state: np.ndarray, follower_view: np.ndarray | None = None
-    ) -> dict[str, np.ndarray]:
-        """Normalised actions per agent, as :class:`baselines.policy.ReferencePolicy`."""
-        out = self.physical(state, follower_view)
-        return agent_actions(self.lscale, self.fscale, out, np.ndim(state) == 1)

@@ -51,9 +51,10 @@ from __future__ import annotations
 import time
 from abc import ABC, abstractmethod
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from typing import NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 import osqp
@@ -90,7 +91,10 @@ _ACCEPTED = np.array(sorted(ACCEPTED_STATUSES))
 #: Status recorded when OSQP raised during update/solve (e.g. invalid bounds).
 STATUS_EXCEPTION = -1
 STATUS_NAMES[STATUS_EXCEPTION] = "solver_exception"
-SOLVERS = ("osqp", "daqp")
+Solver = Literal["osqp", "daqp"]
+Discretisation = Literal["euler", "exact"]
+Shortcut = Literal["auto", "on", "off"]
+SOLVERS: tuple[str, ...] = get_args(Solver)
 # DAQP exit flags -> the status codes above.
 DAQP_STATUS = {1: 1, 2: 2, -1: 3, -2: 11, -3: 5, -4: 7, -5: 9, -6: 11}
 
@@ -112,7 +116,7 @@ class MPCConfig:
     psi_dev_max: float = np.pi / 3  # rad, |psi - psi^d| bound, eq. (18)
     beta_bounds: tuple[float, float] = (-np.pi / 3, np.pi / 3)  # rad, eq. (18)
     slack_weight: float = 1e4  # xi of eq. (16)
-    discretisation: str = "euler"  # "euler" (paper) or "exact" (matrix exponential)
+    discretisation: Discretisation = "euler"  # "euler" (paper) or "exact" (matrix exponential)
     include_d: bool = False  # leader only: offset d in the prediction model
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
@@ -122,12 +126,12 @@ class MPCConfig:
     scaling: int = 10  # OSQP's Ruiz scaling iterations (0 = off: ~40% faster here, see docs)
     # QP backend: "daqp" (dense dual active set, exact; measured 5-20x faster per QP here, see
     # docs/fast-reference.md) or "osqp" (sparse ADMM, the paper's choice).
-    solver: str = "daqp"
+    solver: Solver = "daqp"
     # Return the unconstrained minimiser without calling the solver when it satisfies every
     # constraint (it is then the exact optimum of the convex QP): "on", "off", or "auto" (on
     # for OSQP; for DAQP only when a call solves >= 8 QPs, below which DAQP is cheaper than
     # numpy's per-call overhead; measured in docs/fast-reference.md).
-    unconstrained_shortcut: str = "auto"
+    unconstrained_shortcut: Shortcut = "auto"
 
     def __post_init__(self) -> None:
         check_positive("T", self.T)
@@ -358,7 +362,9 @@ class ConstraintMatrix:
         self.ylo_rows = slice(2 * nz, 2 * nz + ny)
         self.yhi_rows = slice(2 * nz + ny, 2 * nz + 2 * ny)
         Ibar = condense.Ibar
-        rows, cols, vals = [np.arange(nz)], [np.arange(nz)], [np.ones(nz)]
+        rows: list[np.ndarray] = [np.arange(nz)]
+        cols: list[np.ndarray] = [np.arange(nz)]
+        vals: list[np.ndarray] = [np.ones(nz)]
         ti, tj = np.nonzero(Ibar)
         rows.append(nz + ti)
         cols.append(tj)
@@ -574,7 +580,10 @@ class DAQPBackend(QPBackend):
 
 
 #: The QP backends by ``MPCConfig.solver``.
-BACKENDS: dict[str, type[QPBackend]] = {"osqp": OSQPBackend, "daqp": DAQPBackend}
+BACKENDS: dict[str, Callable[[ConstraintMatrix, int, MPCConfig], QPBackend]] = {
+    "osqp": OSQPBackend,
+    "daqp": DAQPBackend,
+}
 
 
 class _Period(NamedTuple):
@@ -710,6 +719,7 @@ class BatchedMPC:
         lo[:, A.u_rows] = np.tile(p.u_lo - p.u_prev, cfg.Nc)
         hi[:, A.u_rows] = np.tile(p.u_hi - p.u_prev, cfg.Nc)
         if self.soft_outputs:
+            assert p.y_lo is not None and p.y_hi is not None  # set by every soft-output MPC
             H, g = self._H, self._g
             H[:, :nz, :nz] = Hz
             g[:, :nz] = gz
@@ -985,8 +995,8 @@ class LeaderMPC(_SingleQP, BatchedLeaderMPC):
     def __init__(self, config: MPCConfig | None = None) -> None:
         super().__init__(config, 1)
 
-    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0) -> np.ndarray:
-        return super().__call__(pose, ref_pose, ref_vel, d)[0]
+    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0, active=None) -> np.ndarray:
+        return super().__call__(pose, ref_pose, ref_vel, d, active)[0]
 
 
 class FollowerMPC(_SingleQP, BatchedFollowerMPC):
@@ -998,5 +1008,7 @@ class FollowerMPC(_SingleQP, BatchedFollowerMPC):
             raise ValueError(f"desired must be a finite [rho, psi, beta], got {desired!r}")
         super().__init__(desired, config, u_ref, 1)
 
-    def __call__(self, formation, leader_vel, d: float, leader_ref_vel=None) -> np.ndarray:
-        return super().__call__(formation, leader_vel, d, leader_ref_vel)[0, 0]
+    def __call__(
+        self, formation, leader_vel, d: float, leader_ref_vel=None, active=None
+    ) -> np.ndarray:
+        return super().__call__(formation, leader_vel, d, leader_ref_vel, active)[0, 0]

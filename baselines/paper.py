@@ -26,21 +26,13 @@ from typing import Any
 import numpy as np
 
 from baselines.scenario import ScenarioConfig, SimResult, paper_scenario, simulate
+from wmrf_env.stats import settling_time
 
 BOUND_ERR = 0.05  # the paper's "within 0.05"
 BUMPS = {"f_v": (0, 12.0), "f_w": (1, 22.0)}  # channel, bump centre (s)
 WINDOW = (-2.0, 4.0)  # s around a bump centre
 SUPPRESSION_BOUND = 0.5  # N
 SUPPRESSION_SEARCH = 8.0  # s after the bump centre
-
-
-def settling_time(t: np.ndarray, err: np.ndarray, bound: float) -> float | None:
-    """First time after which ``|err| <= bound`` for all components; None if never."""
-    bad = np.any(np.abs(err) > bound, axis=-1)
-    if not bad.any():
-        return float(t[0])
-    last = int(np.nonzero(bad)[0][-1])
-    return None if last + 1 >= len(t) else float(t[last + 1])
 
 
 def _moving_average(x: np.ndarray, n: int) -> np.ndarray:

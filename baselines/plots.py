@@ -22,9 +22,11 @@ def _plt():
 
 
 def _save(fig, path: Path) -> str:
+    """Write ``fig`` to ``path`` atomically (temporary file, then rename) and close it."""
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=110, bbox_inches="tight")
     os.replace(tmp, path)
+    _plt().close(fig)
     return str(path)
 
 
@@ -35,9 +37,7 @@ def _finish_panels(fig, axes, title: str, path: Path) -> str:
         ax.legend(fontsize=8)
     axes[-1].set_xlabel("t (s)")
     axes[0].set_title(title)
-    out = _save(fig, path)
-    _plt().close(fig)
-    return out
+    return _save(fig, path)
 
 
 def fig_trajectory(res: SimResult, title: str, path: Path) -> str:
@@ -64,9 +64,7 @@ def fig_trajectory(res: SimResult, title: str, path: Path) -> str:
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title(title)
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return _save(fig, path)
 
 
 def fig_leader_errors(res: SimResult, title: str, path: Path, zoom: bool = True) -> str:
@@ -93,9 +91,7 @@ def fig_leader_errors(res: SimResult, title: str, path: Path, zoom: bool = True)
         ins.set_title("t >= 5 s (bounds +/-0.05)", fontsize=7)
         ins.tick_params(labelsize=7)
         ins.grid(alpha=0.3)
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return _save(fig, path)
 
 
 def fig_formation_errors(res: SimResult, title: str, path: Path) -> str:
@@ -112,9 +108,7 @@ def fig_formation_errors(res: SimResult, title: str, path: Path) -> str:
         ax.legend(fontsize=8, ncol=3)
     axes[-1, 0].set_xlabel("t (s)")
     axes[0, 0].set_title(title)
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return _save(fig, path)
 
 
 def fig_leader_velocity(res: SimResult, path: Path) -> str:
@@ -156,9 +150,7 @@ def fig_estimate(res: SimResult, path: Path) -> str:
         for ax in axes[:, j]:
             ax.grid(alpha=0.3)
     fig.suptitle("Disturbance estimate and its error (cf. Fig. 11)")
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return _save(fig, path)
 
 
 def fig_control(res: SimResult, path: Path) -> str:

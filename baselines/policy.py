@@ -20,6 +20,8 @@ The MPCs re-plan every ``T`` and hold their command in between (``T / step_dt`` 
 from __future__ import annotations
 
 import dataclasses
+import warnings
+from typing import Any
 
 import numpy as np
 
@@ -27,12 +29,26 @@ from baselines.mpc import MPCConfig
 from baselines.reference import ReferenceController
 from wmrf_env.config import FormationConfig
 from wmrf_env.dynamics import POSE, VEL, Z
-from wmrf_env.interface import StateLayout, action_scale, agent_names, torque_mask
+from wmrf_env.interface import FormationPolicyBase
 from wmrf_env.interface import agent_actions as _agent_actions
 from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
+from wmrf_env.robots.velocity_loop import ramp
+
+ATSMC_DEFAULT_DT = ATSMCConfig().dt
 
 
-class ReferencePolicy:
+def _at_period(mpc: MPCConfig, T: float, name: str) -> MPCConfig:
+    """``mpc`` re-planning every env period ``T``; a different explicit ``T`` is a warning."""
+    if mpc.T != T and mpc.T != MPCConfig().T:
+        warnings.warn(
+            f"{name}.T={mpc.T!r} is replaced by the env's MPC period T={T!r}",
+            UserWarning,
+            stacklevel=3,
+        )
+    return dataclasses.replace(mpc, T=T)
+
+
+class ReferencePolicy(FormationPolicyBase):
     """MPC (+ ATSMC for torque-mode robots) for every agent of ``batch`` formation envs.
 
     Parameters
@@ -40,11 +56,13 @@ class ReferencePolicy:
     config:
         The env's :class:`~wmrf_env.config.FormationConfig`.
     mpc:
-        MPC settings (``T`` is taken from the config). Defaults: the paper's.
+        MPC settings. Defaults: the paper's. The MPCs re-plan every env period ``config.T``,
+        which replaces ``mpc.T`` (a warning says so when ``mpc.T`` was set to another value).
     follower_mpc:
         Settings of the followers' formation MPCs; None: ``mpc``.
     atsmc:
-        ATSMC gains for torque-mode robots (``dt`` is taken from ``step_dt``).
+        ATSMC gains for torque-mode robots. It acts once per env step, so ``step_dt``
+        replaces ``atsmc.dt`` (a warning says so when ``dt`` was set to another value).
     compensation:
         False switches the adaptive law off ("without compensation") for torque-mode robots.
     follower_u_ref:
@@ -67,11 +85,19 @@ class ReferencePolicy:
         follower_mpc: MPCConfig | None = None,
     ) -> None:
         self.cfg = cfg = config
-        mpc = dataclasses.replace(mpc or MPCConfig(), T=cfg.T)
-        if follower_mpc is not None:
-            follower_mpc = dataclasses.replace(follower_mpc, T=cfg.T)
         dt = cfg.resolved_step_dt
-        atsmc = dataclasses.replace(atsmc or ATSMCConfig(), dt=dt)
+        mpc = _at_period(mpc or MPCConfig(), cfg.T, "mpc")
+        if follower_mpc is not None:
+            follower_mpc = _at_period(follower_mpc, cfg.T, "follower_mpc")
+        atsmc = atsmc or ATSMCConfig()
+        if atsmc.dt not in (ATSMC_DEFAULT_DT, dt):
+            warnings.warn(
+                f"atsmc.dt={atsmc.dt!r} is replaced by the env step step_dt={dt!r}: the policy's "
+                "ATSMC acts once per env step",
+                UserWarning,
+                stacklevel=2,
+            )
+        atsmc = dataclasses.replace(atsmc, dt=dt)
         if not compensation:
             atsmc = dataclasses.replace(atsmc, adaptation=False)
         self.batch = batch
@@ -84,15 +110,9 @@ class ReferencePolicy:
             follower_u_ref=follower_u_ref,
             batch=batch,
         )
-        self.n = cfg.n_followers
-        self.agents = agent_names(self.n)
+        self._bind(cfg, batch)
         self.decimation = int(round(cfg.T / dt))
-        self.dt = dt
-        self.torque = torque_mask(cfg)
         self.atsmc = ATSMC(cfg.plant.inertia_diag, atsmc)
-        self.lscale = action_scale(cfg, "leader")
-        self.fscale = action_scale(cfg, "follower")
-        self.layout = StateLayout(self.n)
         self.reset()
 
     def reset(self, envs=None) -> None:
@@ -151,29 +171,16 @@ class ReferencePolicy:
             out = np.where(self.torque[None, :, None], self._torque(robots, j), out)
         return out
 
-    def __call__(
-        self, state: np.ndarray, follower_view: np.ndarray | None = None
-    ) -> dict[str, np.ndarray]:
-        """Normalised actions per agent (float64; (2,) each, or (B, 2) when batched)."""
-        return agent_actions(self, self.physical(state, follower_view), np.ndim(state) == 1)
-
     def _torque(self, robots: np.ndarray, j: np.ndarray) -> np.ndarray:
         """ATSMC (26) at step ``dt`` on the MPC command ramped over the period (eq. (20))."""
         T, dt = self.cfg.T, self.dt
-        slope = (self.cmd - self.cmd_prev) / T
-        tau = (j * dt)[:, None, None]
-        vd = self.cmd_prev + slope * tau
+        slope, vd = ramp(self.cmd_prev, self.cmd, T, (j * dt)[:, None, None])  # eq. (20)
         z = robots[..., Z]
         out, self.tstate = self.atsmc.control(
             self.tstate, z - self.z_d, robots[..., VEL] - vd, slope
         )
         self.z_d = self.z_d + vd * dt + 0.5 * slope * dt * dt
         return out.u
-
-    def act_flat(self, state: np.ndarray) -> np.ndarray:
-        """Actions concatenated in agent order (for ``FormationEnv`` / ``LeaderTrackingEnv``)."""
-        a = self(state)
-        return np.concatenate([a[k] for k in self.agents], axis=-1)
 
 
 def agent_actions(policy, out: np.ndarray, unbatched: bool = False) -> dict[str, np.ndarray]:
@@ -225,6 +232,6 @@ def rollout(env, policy: ReferencePolicy, seed: int | None = None, max_steps: in
         log["rewards"].append([rew[a] for a in policy.agents])
         reason = li.get("termination_reason", reason)
         k += 1
-    out = {k: np.asarray(v) for k, v in log.items()}
+    out: dict[str, Any] = {k: np.asarray(v) for k, v in log.items()}
     out["termination_reason"] = reason
     return out

@@ -130,6 +130,7 @@ class ReferenceController:
             lp, np.reshape(ref.pose, (B, 3)), np.reshape(ref.vel, (B, 2)), d, active=active
         )
         if n:
+            assert self.follower_mpc is not None  # built whenever there are followers
             if leader_seen is not None:
                 lp = np.asarray(leader_seen[0], dtype=float).reshape(B, 3)
                 lv = np.asarray(leader_seen[1], dtype=float).reshape(B, 2)
@@ -149,5 +150,7 @@ class ReferenceController:
         fd = self.follower_mpc.diagnostics if self.follower_mpc is not None else None
         return {
             "leader_mpc": self.leader_mpc.diagnostics.summary(),
-            "follower_mpc": [fd.subset(i, self.n).summary() for i in range(self.n)],
+            "follower_mpc": (
+                [] if fd is None else [fd.subset(i, self.n).summary() for i in range(self.n)]
+            ),
         }

@@ -21,6 +21,7 @@ from baselines.reference import (
     leader_period,
 )
 from wmrf_env._validation import check_int, check_positive
+from wmrf_env.config import PAPER_FORMATION, PAPER_INITIAL, PAPER_LEADER_OFFSET
 from wmrf_env.disturbances import Disturbance, PaperDisturbance
 from wmrf_env.dynamics import check_method, initial_robot_state, step_kinematics
 from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation, wrap_angle
@@ -28,8 +29,8 @@ from wmrf_env.params import RobotParams
 from wmrf_env.robots.atsmc import ATSMCConfig
 from wmrf_env.trajectories import Circle, Trajectory
 
-PAPER_DESIRED = ((1.0, np.pi / 2, 0.0), (1.0, -np.pi / 2, 0.0))
-PAPER_INITIAL_FORMATION = ((3.0, 7 * np.pi / 12, np.pi / 10), (3.0, -7 * np.pi / 12, -np.pi / 10))
+PAPER_DESIRED = PAPER_FORMATION
+PAPER_INITIAL_FORMATION = PAPER_INITIAL
 PAPER_FOLLOWER_U_REF = ((1.8, 0.2), (2.2, 0.2))
 
 
@@ -38,7 +39,12 @@ class ScenarioConfig:
     """A closed-loop scenario. Defaults are the paper's Section 4 with PAPER_NOTES' conventions."""
 
     duration: float = 40.0  # s
-    leader_pose: tuple[float, float, float] = (11.0, -1.0, np.pi / 7)  # m, m, rad
+    # the circle's start (10, 0, 0) plus the paper's initial error
+    leader_pose: tuple[float, float, float] = (
+        10.0 + PAPER_LEADER_OFFSET[0],
+        PAPER_LEADER_OFFSET[1],
+        PAPER_LEADER_OFFSET[2],
+    )  # m, m, rad
     desired: tuple = PAPER_DESIRED  # (n, 3) [rho (m), psi (rad), beta (rad)]
     initial_formation: tuple = PAPER_INITIAL_FORMATION  # (n, 3), placed by eq. (5)
     follower_u_ref: tuple | None = PAPER_FOLLOWER_U_REF  # (n, 2) m/s, rad/s; None = rigid

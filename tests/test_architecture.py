@@ -1,6 +1,7 @@
 """The layers of docs/architecture.md: no import runs from a lower layer to a higher one, and
 no two modules import each other (directly or round a longer circle), counting imports inside
-functions too. Parsed from the source (AST), so it needs nothing installed."""
+functions too (imports for the type checker only are not counted). Parsed from the source
+(AST), so it needs nothing installed."""
 
 from __future__ import annotations
 
@@ -70,6 +71,10 @@ def layer_of(mod: str) -> int:
 def internal_imports(path: Path) -> set[str]:
     """Project modules imported anywhere in ``path`` (top level or inside functions)."""
     tree = ast.parse(path.read_text(), str(path))
+    # imports for the type checker only (``if TYPE_CHECKING:``) do not run: not counted
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            node.body = []
     out: set[str] = set()
     for node in ast.walk(tree):
         names: list[str] = []

@@ -121,9 +121,10 @@ def test_failed_episode_is_floored():
 
 def test_settling_time_cases():
     t = np.array([1.0, 2.0, 3.0, 4.0])
-    assert bm.settling_time(np.array([0.0, 0.0, 0.0, 0.0]), t) == 1.0
-    assert bm.settling_time(np.array([1.0, 0.0, 1.0, 0.0]), t) == 4.0
-    assert bm.settling_time(np.array([0.0, 0.0, 0.0, 1.0]), t) == 4.0  # out at the end
+    assert bm._settling(t, np.array([0.0, 0.0, 0.0, 0.0])) == 1.0
+    assert bm._settling(t, np.array([1.0, 0.0, 1.0, 0.0])) == 4.0
+    assert bm._settling(t, np.array([0.0, 0.0, 0.0, 1.0])) == 4.0  # out at the end: the end
+    assert bm.settling_time(t, np.array([0.0, 0.0, 0.0, 1.0]), 0.05) is None  # the shared one
 
 
 def test_iqm_and_stratified_bootstrap():
@@ -368,7 +369,7 @@ def test_cell_results_are_independent_of_batching(tmp_path):
 def test_failing_controller_is_recorded_and_bench_goes_on(tmp_path, monkeypatch):
     from wmrf_env.bench import runner
 
-    bad = bc.ControllerSpec("broken", "classical", {"k1": -1.0})  # raises when built
+    bad = bc.ControllerSpec("broken", "no_such_kind", {})  # raises when built
     wild = bc.ControllerSpec("wild", "classical", {})  # diverges: full reverse torque
     monkeypatch.setitem(bc.BUILTIN, "broken", bad)
     monkeypatch.setitem(bc.BUILTIN, "wild", wild)
@@ -384,7 +385,7 @@ def test_failing_controller_is_recorded_and_bench_goes_on(tmp_path, monkeypatch)
         runner,
         "build",
         lambda spec, cfg, B: (
-            Runaway(cfg, {}, B) if spec.name == "wild" else real_build(spec, cfg, B)
+            Runaway(cfg, ClassicalConfig(), B) if spec.name == "wild" else real_build(spec, cfg, B)
         ),
     )
     r = run_bench(
@@ -399,7 +400,7 @@ def test_failing_controller_is_recorded_and_bench_goes_on(tmp_path, monkeypatch)
         plots=False,
     )
     cells = {c["controller"]: c for c in r["cells"]}
-    assert cells["broken"]["status"] == "error" and "k1" in cells["broken"]["error"]
+    assert cells["broken"]["status"] == "error" and "no_such_kind" in cells["broken"]["error"]
     assert all(e["failed"] for e in cells["broken"]["episodes"])
     assert cells["wild"]["status"] == "ok"
     for e in cells["wild"]["episodes"]:
@@ -599,3 +600,15 @@ def test_docs_example_adds_a_controller(monkeypatch, capsys):
     monkeypatch.setattr(bc, "BUILTIN", dict(bc.BUILTIN))
     exec(compile(block, "docs/benchmark.md", "exec"), {"__name__": "__docs__"})
     assert "['hold_still', 'classical'] 6" in capsys.readouterr().out
+
+
+def test_controller_options_are_typed_and_checked_at_definition():
+    spec = bc.ControllerSpec("r", "reference", {"atsmc": {"mu": (5.0, 5.0)}, "limits": True})
+    assert isinstance(spec.options, bc.ReferenceOptions)
+    assert spec.options.atsmc.mu == (5.0, 5.0) and spec.options.limits is True
+    with pytest.raises(ValueError, match="k1"):
+        bc.ControllerSpec("c", "classical", {"k1": -1.0})
+    with pytest.raises(ValueError, match="unknown key"):
+        bc.ControllerSpec("c", "reference", {"bogus": 1})
+    custom = bc.ControllerSpec("mine", "my_kind", {"anything": 1})  # a user's kind: as given
+    assert custom.options == {"anything": 1}

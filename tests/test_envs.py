@@ -10,7 +10,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from pettingzoo.test import api_test, parallel_api_test
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    seed_test,
+)
 
 import wmrf_env  # noqa: F401  (registers the ids)
 from baselines.policy import ReferencePolicy, rollout
@@ -19,15 +25,15 @@ from wmrf_env import formation_v0
 from wmrf_env.config import FormationConfig, make_config
 from wmrf_env.envs import FormationEnv, FormationParallelEnv, LeaderTrackingEnv
 
-GYM_CASES = [
-    ("wmrf_env/LeaderTracking-v1", {}),
-    ("wmrf_env/LeaderTracking-v1", {"leader_action": "velocity", "inner_dt": 1e-2}),
-    ("wmrf_env/Formation-v1", {"inner_dt": 1e-2}),
-    (
-        "wmrf_env/Formation-v1",
-        {"leader_action": "torque", "follower_action": "torque", "follower_dynamics": "torque"},
-    ),
+WMRF_IDS = sorted(i for i in gym.registry if i.startswith("wmrf_env/"))
+MODES = [
+    {},
+    {"leader_action": "torque"},
+    {"leader_action": "velocity"},
+    {"leader_action": "torque", "follower_action": "torque", "follower_dynamics": "torque"},
 ]
+# every registered id in every action mode (fast inner loop)
+GYM_CASES = [(i, {**m, "inner_dt": 1e-2}) for i in WMRF_IDS for m in MODES]
 
 
 @pytest.mark.parametrize("env_id,kw", GYM_CASES)
@@ -62,6 +68,20 @@ def test_pettingzoo_parallel_and_aec_api(kw):
         api_test(formation_v0.env(**kw), num_cycles=150)
 
 
+@pytest.mark.parametrize(
+    "kw", [{"preset": "paper", "inner_dt": 1e-2}, {"preset": "realistic", "inner_dt": 1e-2}]
+)
+def test_pettingzoo_seed_tests(kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parallel_seed_test(lambda: formation_v0.parallel_env(**kw), num_cycles=50)
+        seed_test(lambda: formation_v0.env(**kw), num_cycles=50)
+
+
+def test_pettingzoo_max_cycles_test():
+    max_cycles_test(formation_v0)
+
+
 def test_time_limit_truncates_every_agent():
     env = formation_v0.parallel_env(preset="paper", episode_seconds=1.0, inner_dt=1e-2)
     env.reset(seed=0)
@@ -72,15 +92,6 @@ def test_time_limit_truncates_every_agent():
         steps += 1
     assert steps == 10
     assert all(truncs.values()) and not any(terms.values())
-
-
-WMRF_IDS = sorted(i for i in gym.registry if i.startswith("wmrf_env/"))
-MODES = [
-    {},
-    {"leader_action": "torque"},
-    {"leader_action": "velocity"},
-    {"leader_action": "torque", "follower_action": "torque", "follower_dynamics": "torque"},
-]
 
 
 def _episode_length(env, cap: int = 100_000) -> int:

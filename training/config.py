@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 from wmrf_env._validation import check_int, check_positive, from_mapping
+from wmrf_env.residual import ResidualConfig
 
-ALGOS = ("ppo", "sac", "td3")
-MODES = ("residual", "pure")
-
-
-AGENTS = ("leader", "followers")
+Algo = Literal["ppo", "sac", "td3"]
+Mode = Literal["residual", "pure"]
+AgentRole = Literal["leader", "followers"]
+ALGOS: tuple[str, ...] = get_args(Algo)
+MODES: tuple[str, ...] = get_args(Mode)
+AGENTS: tuple[str, ...] = get_args(AgentRole)
 
 
 @dataclass(frozen=True)
@@ -22,16 +25,17 @@ class TrainConfig:
     """One training run: the leader (``LeaderTracking`` view of the batched env) or the
     followers (parameter-shared, the leader driven by the reference policy)."""
 
-    agent: str = "leader"
+    agent: AgentRole = "leader"
     """"leader", or "followers" (one shared policy for every follower of every formation)."""
-    algo: str = "ppo"
+    algo: Algo = "ppo"
     """SB3 algorithm: "ppo", "sac" or "td3"."""
-    mode: str = "residual"
+    mode: Mode = "residual"
     """"residual": learn a correction on top of the reference policy; "pure": no reference."""
     env: dict = field(default_factory=dict)
     """FormationConfig fields of the training env (e.g. {"preset": "random"})."""
-    residual: dict = field(default_factory=dict)
-    """ResidualConfig fields (alpha, level, reference mpc/atsmc overrides, ...)."""
+    residual: ResidualConfig = field(default_factory=ResidualConfig)
+    """How the residual combines with the reference (alpha, level, the reference's MPC and
+    ATSMC settings, ...); a mapping of ResidualConfig fields in JSON."""
     total_steps: int = 200_000
     """Environment steps to train for (over all parallel envs)."""
     num_envs: int = 16
@@ -83,14 +87,19 @@ class TrainConfig:
         object.__setattr__(self, "net_arch", tuple(int(s) for s in self.net_arch))
         if any(s < 1 for s in self.net_arch):
             raise ValueError(f"net_arch sizes must be >= 1, got {self.net_arch!r}")
-        for name in ("env", "residual", "algo_kwargs"):
+        for name in ("env", "algo_kwargs"):
             if not isinstance(getattr(self, name), dict):
                 raise ValueError(f"{name} must be a mapping, got {getattr(self, name)!r}")
-        # the nested configs are validated here, before anything runs
-        from wmrf_env.residual import ResidualConfig
-
+        if isinstance(self.residual, Mapping):
+            object.__setattr__(
+                self, "residual", from_mapping(ResidualConfig, self.residual, where="residual")
+            )
+        elif not isinstance(self.residual, ResidualConfig):
+            raise TypeError(
+                f"residual must be a ResidualConfig or a mapping, got {self.residual!r}"
+            )
+        # the env config is validated here, before anything runs
         self.env_config()
-        from_mapping(ResidualConfig, self.residual, where="residual")
 
     def env_config(self):
         from wmrf_env.config import make_config
@@ -102,10 +111,8 @@ class TrainConfig:
             kw.setdefault("n_followers", 0)
         return make_config(preset, **kw)
 
-    def residual_config(self):
-        from wmrf_env.residual import ResidualConfig
-
-        return from_mapping(ResidualConfig, self.residual, where="residual")
+    def residual_config(self) -> ResidualConfig:
+        return self.residual
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

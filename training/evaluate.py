@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from training.stats_io import ObsStats
+from wmrf_env.loop import run_batch
 from wmrf_env.residual import ResidualConfig, ResidualVectorEnv
 from wmrf_env.stats import bootstrap_ci
 
@@ -66,18 +67,17 @@ def run_episodes(
         obs, _ = rv.reset(seed=list(seeds))
         step = rv.step
     u_max = np.asarray(cfg.u_max)
-    alive = np.ones(B, dtype=bool)
     se = np.zeros(B)
     eff = np.zeros(B)
     n = np.zeros(B)
     sat = np.zeros(B, dtype=bool)
-    failed = np.zeros(B, dtype=bool)
     skip = int(round(min(skip_seconds, 0.5 * seconds) / cfg.resolved_step_dt))
-    for k in range(cfg.max_steps):
-        obs, _, term, trunc, info = step(ctrl.act(obs))
+
+    def record(k: int, info: dict, alive: np.ndarray) -> None:
+        nonlocal se, eff, n, sat
         e = info["tracking_error"]
         u = info["applied_input"]
-        if "final_info" in info:
+        if "final_info" in info:  # same-step autoreset: the finished episode's last step
             for i in np.flatnonzero(info["_final_info"]):
                 fi = info["final_info"][i]
                 e[i], u[i] = fi["tracking_error"], fi["applied_input"]
@@ -86,10 +86,8 @@ def run_episodes(
         eff += counted * np.sum(u**2, axis=1)
         sat |= alive & np.any(np.abs(u) >= 0.999 * u_max, axis=1)
         n += counted
-        failed |= alive & term
-        alive &= ~(term | trunc)
-        if not alive.any():
-            break
+
+    failed = run_batch(step, lambda k, o: ctrl.act(o), obs, B, cfg.max_steps, record).failed
     rmse = np.sqrt(se / np.maximum(n, 1))
     rmse = np.where(failed, np.maximum(rmse, cfg.max_tracking_error), rmse)
     return {
@@ -120,17 +118,15 @@ def run_follower_episodes(model, obs_stats: ObsStats | None, cfg) -> np.ndarray:
     if cfg.mode == "residual":
         alpha = float(np.atleast_1d(np.asarray(cfg.residual_config().alpha, dtype=float))[-1])
     venv = SharedFollowerVecEnv(len(cfg.val_seeds), residual_alpha=alpha, config=env_cfg)
-    venv.venv.reset(seed=list(cfg.val_seeds))
-    venv.policy.reset()
-    venv._reference()
-    obs = venv._follower_obs(venv.venv._obs())
+    obs = venv.reset_to(cfg.val_seeds)
     ctrl = Controller("followers", ResidualConfig(), model, obs_stats)
     B, n = len(cfg.val_seeds), venv.n
     se = np.zeros(B)
     cnt = np.zeros(B)
     skip = int(round(min(5.0, 0.5 * cfg.eval_seconds) / env_cfg.resolved_step_dt))
     for k in range(env_cfg.max_steps):
-        obs, _, dones, infos = venv.step(ctrl.act(obs))
+        step_obs, _, dones, infos = venv.step(ctrl.act(obs))
+        obs = np.asarray(step_obs)
         fe = np.array([i["formation_error"] for i in infos]).reshape(B, n, 3)
         if k >= skip:
             se += np.sum(fe**2, axis=(1, 2)) / n

@@ -4,14 +4,21 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
 from training.evaluate import Controller, run_episodes
 from wmrf_env.residual import ResidualConfig
 
-GRID = {
+
+class Grid(TypedDict):
+    Q: list[tuple[float, float, float]]
+    mu: list[tuple[float, float]]
+    boundary_layer: list[float]
+
+
+GRID: Grid = {
     "Q": [(1.0, 1.0, 1.0), (10.0, 10.0, 1.0)],
     "mu": [(300.0, 300.0), (1000.0, 1000.0)],
     "boundary_layer": [0.02, 0.1],
@@ -20,12 +27,12 @@ GRID = {
 
 def retune(env_config, base: ResidualConfig, seeds, seconds: float) -> dict[str, Any]:
     """Evaluate every grid point on ``seeds``; returns the best overrides and all scores."""
-    scores = []
+    scores: list[dict[str, Any]] = []
     for q, mu, phi in itertools.product(GRID["Q"], GRID["mu"], GRID["boundary_layer"]):
         res = dataclasses.replace(
             base,
-            mpc=dict(base.mpc, Q=q),
-            atsmc=dict(base.atsmc, mu=mu, boundary_layer=phi),
+            mpc=dataclasses.replace(base.mpc, Q=q),
+            atsmc=dataclasses.replace(base.atsmc, mu=mu, boundary_layer=phi),
         )
         out = run_episodes(Controller("grid", res), env_config, seeds, seconds)
         scores.append(
@@ -38,6 +45,8 @@ def retune(env_config, base: ResidualConfig, seeds, seconds: float) -> dict[str,
 def retuned_config(base: ResidualConfig, best: dict[str, Any]) -> ResidualConfig:
     return dataclasses.replace(
         base,
-        mpc=dict(base.mpc, Q=tuple(best["Q"])),
-        atsmc=dict(base.atsmc, mu=tuple(best["mu"]), boundary_layer=best["boundary_layer"]),
+        mpc=dataclasses.replace(base.mpc, Q=tuple(best["Q"])),
+        atsmc=dataclasses.replace(
+            base.atsmc, mu=tuple(best["mu"]), boundary_layer=best["boundary_layer"]
+        ),
     )

@@ -79,7 +79,8 @@ def obs_stats_bytes(stats: ObsStats) -> bytes:
     """The ``.npz`` file content of ``stats``."""
     buf = io.BytesIO()
     fields = {k: np.asarray(v) for k, v in stats.__dict__.items()}
-    np.savez(buf, format=np.asarray(FORMAT), **fields)
+    # allow_pickle spelled out (numpy's default), so **fields cannot be read as that flag
+    np.savez(buf, format=np.asarray(FORMAT), allow_pickle=True, **fields)
     return buf.getvalue()
 
 

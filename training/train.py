@@ -14,7 +14,7 @@ import json
 import pickle
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,6 +28,9 @@ from training.stats_io import (
     save_obs_stats,
 )
 from wmrf_env._io import atomic_write_bytes as _atomic_bytes
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 
 def _require_sb3():
@@ -51,12 +54,13 @@ def _save_model(model, folder: Path, venv, with_buffer: bool) -> None:
 
 
 def make_train_env(cfg: TrainConfig):
-    from stable_baselines3.common.vec_env import VecCheckNan, VecNormalize
+    from stable_baselines3.common.vec_env import VecCheckNan, VecEnv, VecNormalize
 
     from wmrf_env.residual import ResidualVectorEnv
     from wmrf_env.sb3 import FormationSB3VecEnv
 
     env_cfg = cfg.env_config()
+    venv: VecEnv
     if cfg.agent == "followers":
         from wmrf_env.sb3 import SharedFollowerVecEnv
 
@@ -82,7 +86,8 @@ def make_train_env(cfg: TrainConfig):
 def _build_model(cfg: TrainConfig, venv, out: Path):
     from stable_baselines3 import PPO, SAC, TD3
 
-    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[cfg.algo]
+    algos: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    cls = algos[cfg.algo]
     kwargs: dict[str, Any] = dict(
         learning_rate=cfg.learning_rate,
         seed=cfg.seed,
@@ -127,7 +132,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, log=print) -> dict[str, Any
     if resume:
         from stable_baselines3 import PPO, SAC, TD3
 
-        cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[cfg.algo]
+        algos: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
+        cls = algos[cfg.algo]
         st = json.loads(state_file.read_text())
         stats = find_obs_stats(ckpt)
         if hasattr(venv, "obs_rms") and stats is not None:
@@ -223,7 +229,8 @@ def load_controller(run_dir: str | Path, which: str = "best") -> Controller:
     folder = run / which
     if not (folder / "model.zip").is_file():
         raise ValueError(f"no model in {folder}")
-    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[cfg.algo]
+    algos: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    cls = algos[cfg.algo]
     model = cls.load(folder / "model.zip", device="cpu")
     stats = find_obs_stats(folder)
     return Controller(f"{cfg.mode}:{run.name}", cfg.residual_config(), model, stats, cfg.mode)

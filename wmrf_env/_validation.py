@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from collections.abc import Mapping
 from typing import Any
 
@@ -18,6 +20,14 @@ def check_finite(name: str, value: float) -> float:
     if not math.isfinite(v):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return v
+
+
+def check_fields(obj: Any, *, finite: tuple[str, ...] = (), positive: tuple[str, ...] = ()) -> None:
+    """Check the named attributes of ``obj``: real and finite, or also > 0."""
+    for name in finite:
+        check_finite(name, getattr(obj, name))
+    for name in positive:
+        check_positive(name, getattr(obj, name))
 
 
 def check_positive(name: str, value: float) -> float:
@@ -89,17 +99,39 @@ def as_spd_matrix(name: str, value: Any, size: int) -> np.ndarray:
     return arr
 
 
+def _dataclass_of(tp: Any) -> type | None:
+    """The dataclass that a field annotation names (``C`` or ``C | None``), else None."""
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        return tp
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        found = [
+            a for a in typing.get_args(tp) if isinstance(a, type) and dataclasses.is_dataclass(a)
+        ]
+        if len(found) == 1:
+            return found[0]
+    return None
+
+
 def from_mapping(cls: type, data: Mapping[str, Any], *, where: str | None = None) -> Any:
-    """Build a dataclass from a mapping, rejecting unknown keys by name."""
+    """Build a dataclass from a mapping (a JSON object, ``--set`` values), rejecting unknown
+    keys by name; a field typed as a dataclass is built from a nested mapping the same way."""
+    label = where or cls.__name__
+    if not isinstance(data, Mapping):
+        raise TypeError(f"{label} must be a mapping, got {type(data).__name__}")
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        label = where or cls.__name__
         raise ValueError(
             f"unknown key(s) for {label}: {', '.join(unknown)}; "
             f"valid keys: {', '.join(sorted(names))}"
         )
-    return cls(**data)
+    hints = typing.get_type_hints(cls)
+    kw = dict(data)
+    for name, value in kw.items():
+        sub = _dataclass_of(hints.get(name))
+        if sub is not None and isinstance(value, Mapping):
+            kw[name] = from_mapping(sub, value, where=f"{label}.{name}")
+    return cls(**kw)
 
 
 def validate_seeds(seeds, where: str = "seeds") -> tuple[int, ...]:

@@ -175,6 +175,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+HELP = {
+    "variants": "comma-separated sensitivity variants (default: all); 'paper' always runs",
+    "set": "override a config field (JSON value; dotted keys for nested fields)",
+    "resume": "continue from out_dir/checkpoint (losing at most one interval)",
+    "retune": "add the reference retuned on the validation seeds (grid)",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wmrf", description="wmrf-env command line")
     sub = p.add_subparsers(dest="command", required=True)
@@ -182,37 +190,19 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
     pp.add_argument("--json", action="store_true", help="print the metrics JSON to stdout")
     pp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    pp.add_argument(
-        "--variants",
-        default="",
-        help="comma-separated sensitivity variants (default: all); 'paper' always runs",
-    )
+    pp.add_argument("--variants", default="", help=HELP["variants"])
     pp.set_defaults(func=cmd_paper)
     pt = sub.add_parser("train", help="train a residual (or pure) RL policy for the leader")
     pt.add_argument("--config", default=None, help="JSON training config (training.config)")
-    pt.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config field (JSON value; dotted keys for nested fields)",
-    )
-    pt.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue from out_dir/checkpoint (losing at most one interval)",
-    )
+    pt.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=HELP["set"])
+    pt.add_argument("--resume", action="store_true", help=HELP["resume"])
     pt.set_defaults(func=cmd_train)
     pe = sub.add_parser("eval", help="evaluate trained runs against the reference")
     pe.add_argument("--runs", nargs="*", default=[], help="residual training run folders")
     pe.add_argument("--pure", nargs="*", default=[], help="pure-RL training run folders")
     pe.add_argument("--seeds", default="2000:2030", help="held-out seeds, e.g. 2000:2030")
     pe.add_argument("--seconds", type=float, default=40.0, help="episode length (s)")
-    pe.add_argument(
-        "--retune",
-        action="store_true",
-        help="add the reference retuned on the validation seeds (grid)",
-    )
+    pe.add_argument("--retune", action="store_true", help=HELP["retune"])
     pe.add_argument(
         "--config", default=None, help="training config for env/residual setup when no run is given"
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
@@ -23,8 +24,14 @@ from wmrf_env.robots import RobotModel, RobotSettings, make_robot
 from wmrf_env.robots.atsmc import ATSMCConfig
 from wmrf_env.trajectories import Circle, FigureEight, Line, RandomSmooth, Trajectory
 
+# The paper's Section 4 initial state. The leader starts at the reference's start plus
+# PAPER_LEADER_OFFSET (its initial error [1, -1, pi/7]); follower i starts at its slot plus
+# PAPER_FOLLOWER_OFFSET, mirrored for slots on the right (psi < 0): for the two paper slots
+# that is PAPER_INITIAL, [rho, psi, beta] = [3, +-7 pi/12, +-pi/10], placed by eq. (5).
 PAPER_FORMATION = ((1.0, np.pi / 2, 0.0), (1.0, -np.pi / 2, 0.0))
 PAPER_INITIAL = ((3.0, 7 * np.pi / 12, np.pi / 10), (3.0, -7 * np.pi / 12, -np.pi / 10))
+PAPER_LEADER_OFFSET = (1.0, -1.0, np.pi / 7)  # m, m, rad
+PAPER_FOLLOWER_OFFSET = (2.0, np.pi / 12, np.pi / 10)  # m, rad, rad
 FormationName = Literal["paper", "line", "wedge", "column"]
 ActionMode = Literal["velocity", "torque"]
 Dynamics = Literal["kinematic", "torque"]
@@ -83,19 +90,28 @@ def formation_slots(kind, n: int, spacing: float = 1.0) -> np.ndarray:
     return np.stack([spacing * (k + 1.0), np.full(n, np.pi), np.zeros(n)], -1)
 
 
+def _random_smooth(rng: np.random.Generator | None) -> Trajectory:
+    if rng is None:
+        raise ValueError("trajectory 'random_smooth' needs a Generator")
+    return dataclasses.replace(RandomSmooth.from_rng(rng), x0=10.0)
+
+
+#: name -> factory(rng) of the named trajectories; every one starts near (10, 0).
+TRAJECTORY_FACTORIES: dict[str, Callable[[np.random.Generator | None], Trajectory]] = {
+    "circle": lambda rng: Circle(),  # eq. (32)
+    "figure_eight": lambda rng: FigureEight(cx=10.0, cy=0.0, a=10.0, b=10.0, rate=0.15),
+    "line": lambda rng: Line(x0=10.0, y0=0.0, heading=0.0, speed=2.0),
+    "random_smooth": _random_smooth,  # drawn per episode
+}
+assert tuple(TRAJECTORY_FACTORIES) == TRAJECTORIES
+
+
 def make_trajectory(spec, rng: np.random.Generator | None = None) -> Trajectory:
+    """A :class:`Trajectory` instance as it is, or the named one (:data:`TRAJECTORY_FACTORIES`)."""
     if isinstance(spec, Trajectory):
         return spec
-    if spec == "circle":
-        return Circle()
-    if spec == "figure_eight":
-        return FigureEight(cx=10.0, cy=0.0, a=10.0, b=10.0, rate=0.15)
-    if spec == "line":
-        return Line(x0=10.0, y0=0.0, heading=0.0, speed=2.0)
-    if spec == "random_smooth":
-        if rng is None:
-            raise ValueError("trajectory 'random_smooth' needs a Generator")
-        return dataclasses.replace(RandomSmooth.from_rng(rng), x0=10.0)
+    if isinstance(spec, str) and spec in TRAJECTORY_FACTORIES:
+        return TRAJECTORY_FACTORIES[spec](rng)
     raise ValueError(f"trajectory must be one of {TRAJECTORIES} or a Trajectory, got {spec!r}")
 
 
@@ -305,13 +321,5 @@ def make_config(preset: str | None = None, **kwargs: Any) -> FormationConfig:
             raise ValueError(f"preset must be one of {tuple(PRESETS)} or None, got {preset!r}")
         base = dict(PRESETS[preset])
     base.update(kwargs)
-    # nested configs may come as mappings (JSON files, command lines)
-    nested = {
-        "disturbance_ranges": DisturbanceRanges,
-        "velocity_loop": ATSMCConfig,
-        "plant": RobotParams,
-    }
-    for key, cls in nested.items():
-        if isinstance(base.get(key), dict):
-            base[key] = from_mapping(cls, base[key], where=key)
+    # nested configs may come as mappings (JSON files, command lines): from_mapping builds them
     return FormationConfig.from_kwargs(**base)

@@ -11,7 +11,7 @@ a numpy Generator passed in (never the global RNG).
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, is_dataclass
 
 import numpy as np
 
@@ -167,15 +167,19 @@ def assign_rows(dst: Disturbance, src: Disturbance, idx) -> None:
     if type(dst) is not type(src):
         raise ValueError("assign_rows needs disturbances of the same structure")
     if isinstance(dst, SumDisturbance):
+        assert isinstance(src, SumDisturbance)  # same type, checked above
         if len(dst.terms) != len(src.terms):
             raise ValueError("assign_rows needs disturbances of the same structure")
         for a, b in zip(dst.terms, src.terms):
             assign_rows(a, b, idx)
         return
     if isinstance(dst, ScaledDisturbance):
+        assert isinstance(src, ScaledDisturbance)  # same type, checked above
         dst.scale[idx] = src.scale
         assign_rows(dst.inner, src.inner, idx)
         return
+    if not is_dataclass(dst):
+        raise TypeError(f"assign_rows needs dataclass disturbances, got {type(dst).__name__}")
     for f in fields(dst):
         v = getattr(dst, f.name)
         if isinstance(v, np.ndarray):

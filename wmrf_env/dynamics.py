@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from wmrf_env.params import RobotParams
+from wmrf_env.params import PlantParams
 
 POSE_DIM = 3
 STATE_DIM = 6
@@ -32,7 +32,7 @@ Method = str
 INTEGRATORS = ("rk4", "euler")
 
 
-def kinematics(pose: np.ndarray, vel: np.ndarray, d: float) -> np.ndarray:
+def kinematics(pose: np.ndarray, vel: np.ndarray, d: float | np.ndarray) -> np.ndarray:
     """Eq. (2): ``q_dot = S(q) [v, omega]`` for the centroid at offset ``d`` from the axle."""
     th = pose[..., 2]
     v = vel[..., 0]
@@ -49,7 +49,7 @@ def kinematics(pose: np.ndarray, vel: np.ndarray, d: float) -> np.ndarray:
 
 
 def robot_rhs(
-    state: np.ndarray, u: np.ndarray, disturbance: np.ndarray, params: RobotParams
+    state: np.ndarray, u: np.ndarray, disturbance: np.ndarray, params: PlantParams
 ) -> np.ndarray:
     """Time derivative of the torque-level robot state: eq. (2) with eq. (22).
 
@@ -101,7 +101,7 @@ def integrate(
     return x
 
 
-def _kin_rhs(pose: np.ndarray, vel: np.ndarray, d: float) -> np.ndarray:
+def _kin_rhs(pose: np.ndarray, vel: np.ndarray, d: float | np.ndarray) -> np.ndarray:
     return kinematics(pose, vel, d)
 
 
@@ -109,7 +109,7 @@ def step_kinematics(
     pose: np.ndarray,
     vel: np.ndarray,
     dt: float,
-    d: float,
+    d: float | np.ndarray,
     *,
     substeps: int = 1,
     method: Method = "rk4",
@@ -123,7 +123,7 @@ def step_robot(
     u: np.ndarray,
     disturbance: np.ndarray,
     dt: float,
-    params: RobotParams,
+    params: PlantParams,
     *,
     substeps: int = 1,
     method: Method = "rk4",

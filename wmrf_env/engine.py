@@ -15,11 +15,16 @@ robot models carry between steps (e.g. the ATSMC integrators of a velocity-track
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 
-from wmrf_env.config import FormationConfig, make_trajectory
+from wmrf_env.config import (
+    PAPER_FOLLOWER_OFFSET,
+    PAPER_LEADER_OFFSET,
+    FormationConfig,
+    make_trajectory,
+)
 from wmrf_env.disturbances import (
     Disturbance,
     NoDisturbance,
@@ -66,7 +71,7 @@ class FormationEngine:
         self.follower_model: RobotModel = cfg.follower_robot
         B, n = self.B, self.n
         self.k = np.zeros(B, dtype=np.int64)  # steps since reset; t = k * step_dt exactly
-        self.t = np.zeros(B)
+        self.t: np.ndarray = np.zeros(B)
         self.leader = np.zeros((B, 6))
         self.followers = np.zeros((B, n, 6))
         self.leader_aux = self.leader_model.initial_aux(self.leader)
@@ -92,16 +97,17 @@ class FormationEngine:
             for i in idx:
                 self.trajectories[i] = make_trajectory("random_smooth", rng)
         ref0 = self._reference_rows(np.zeros(m), idx)
-        # Leader initial pose (PAPER_NOTES: the paper's error [1, -1, pi/7]).
+        # Leader initial pose: the paper's initial error, or a random offset.
         if cfg.initial == "paper":
-            off = np.tile([1.0, -1.0, np.pi / 7], (m, 1))
+            off = np.tile(PAPER_LEADER_OFFSET, (m, 1))
         else:
             off = rng.uniform(-1.0, 1.0, (m, 3)) * cfg.initial_noise * np.array([2, 2, 1])
         lpose = ref0.pose + off
         # Followers placed by eq. (5) from offsets of their slots.
         side = np.where(np.sin(self.slots[:, 1]) < 0, -1.0, 1.0)
         if cfg.initial == "paper":
-            X0 = self.slots + np.stack([np.full(n, 2.0), side * np.pi / 12, side * np.pi / 10], -1)
+            drho, dpsi, dbeta = PAPER_FOLLOWER_OFFSET
+            X0 = self.slots + np.stack([np.full(n, drho), side * dpsi, side * dbeta], -1)
             X0 = np.broadcast_to(X0, (m, n, 3))
         else:
             X0 = self.slots + rng.uniform(-1.0, 1.0, (m, n, 3)) * cfg.initial_noise
@@ -134,6 +140,9 @@ class FormationEngine:
             self.follower_plant = PlantArrays(
                 np.tile(p.inertia_diag, (B, n, 1)), np.full((B, n), p.d)
             )
+        # both roles switch to per-robot arrays together (above)
+        assert isinstance(self.leader_plant, PlantArrays)
+        assert isinstance(self.follower_plant, PlantArrays)
         m = len(idx)
         for plant, shape in ((self.leader_plant, (m,)), (self.follower_plant, (m, n))):
             mass = p.m * rng.uniform(1 - f, 1 + f, shape)
@@ -188,7 +197,8 @@ class FormationEngine:
             return self.derived().ref
         return self._reference_rows(self.t + dt_ahead, np.arange(self.B))
 
-    def _leader_d(self):
+    def leader_d(self):
+        """The leader's centroid offset ``d``: a float, or (B, 1) when randomized."""
         if isinstance(self.leader_plant, RobotParams):
             return self.leader_plant.d
         return self.leader_plant.d[:, None]
@@ -208,7 +218,7 @@ class FormationEngine:
             e = self.leader[:, POSE] - ref.pose
             e[:, 2] = wrap_angle(e[:, 2])
             X = poses_to_formation(
-                self.leader[:, None, POSE], self.followers[..., POSE], self._leader_d()
+                self.leader[:, None, POSE], self.followers[..., POSE], self.leader_d()
             )
             fe = formation_error(X, self.slots[None])
             self._derived = Derived(ref, ahead, e, X, fe)
@@ -292,7 +302,10 @@ class FormationEngine:
         self._derived = None
 
     def finite_rows(self) -> np.ndarray:
-        ok = np.isfinite(self.leader).all(-1) & np.isfinite(self.followers).all((-1, -2))
+        # an array: the stubs type all(axis) of any ndim as "bool | ndarray"
+        ok = cast(
+            np.ndarray, np.isfinite(self.leader).all(-1) & np.isfinite(self.followers).all((-1, -2))
+        )
         for a in self.leader_aux:
             ok &= np.isfinite(a).all(-1)
         for a in self.follower_aux:

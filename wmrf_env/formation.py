@@ -17,7 +17,9 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     return np.pi - np.remainder(np.pi - a, 2.0 * np.pi)  # remainder in [0, 2 pi)
 
 
-def poses_to_formation(leader_pose: np.ndarray, follower_pose: np.ndarray, d: float) -> np.ndarray:
+def poses_to_formation(
+    leader_pose: np.ndarray, follower_pose: np.ndarray, d: float | np.ndarray
+) -> np.ndarray:
     """Eqs. (6), (7), (10): poses -> ``[rho, psi, beta]``; ``atan2`` replaces ``arctan``."""
     thl = leader_pose[..., 2]
     rx = leader_pose[..., 0] - d * np.cos(thl) - follower_pose[..., 0]  # eq. (6)
@@ -28,7 +30,9 @@ def poses_to_formation(leader_pose: np.ndarray, follower_pose: np.ndarray, d: fl
     return np.stack([rho, psi, beta], axis=-1)
 
 
-def formation_to_pose(leader_pose: np.ndarray, formation: np.ndarray, d: float) -> np.ndarray:
+def formation_to_pose(
+    leader_pose: np.ndarray, formation: np.ndarray, d: float | np.ndarray
+) -> np.ndarray:
     """Eq. (5): the follower pose placed by ``[rho, psi, beta]`` (theta_f = theta_l - beta)."""
     thl = leader_pose[..., 2]
     rho, psi, beta = formation[..., 0], formation[..., 1], formation[..., 2]

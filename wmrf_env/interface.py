@@ -134,8 +134,52 @@ def agent_actions(
     return acts
 
 
+class FormationPolicyBase:
+    """What every controller that acts for all agents of a formation env shares: agent names,
+    which robots take torques, the action scales and the state layout, from the env config;
+    :meth:`__call__` turns :meth:`physical` commands into normalised actions per agent."""
+
+    def _bind(self, cfg: FormationConfig, batch: int) -> None:
+        self.cfg = cfg
+        self.batch = batch
+        self.n = cfg.n_followers
+        self.agents = agent_names(self.n)
+        self.dt = cfg.resolved_step_dt
+        self.torque = torque_mask(cfg)
+        self.lscale = action_scale(cfg, "leader")
+        self.fscale = action_scale(cfg, "follower")
+        self.layout = StateLayout(self.n)
+
+    def physical(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
+        """Physical commands ``(B, 1 + n, 2)`` for global states ``(B, dim)``."""
+        raise NotImplementedError
+
+    def __call__(
+        self, state: np.ndarray, follower_view: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """Normalised actions per agent (float64; (2,) each, or (B, 2) when batched)."""
+        out = self.physical(state, follower_view)
+        return agent_actions(self.lscale, self.fscale, out, np.ndim(state) == 1)
+
+    def act_flat(self, state: np.ndarray) -> np.ndarray:
+        """Actions concatenated in agent order (for ``FormationEnv`` / ``LeaderTrackingEnv``)."""
+        a = self(state)
+        return np.concatenate([a[k] for k in self.agents], axis=-1)
+
+
+def residual_action(
+    reference: np.ndarray, residual: np.ndarray, alpha
+) -> tuple[np.ndarray, np.ndarray]:
+    """The residual-RL combination: ``(clip(reference + alpha * residual, -1, 1), unclipped)``
+    on normalised actions; ``alpha`` broadcasts (a float, or one per agent and channel)."""
+    raw = reference + alpha * residual
+    return np.clip(raw, -1.0, 1.0), raw
+
+
 __all__ = [
+    "FormationPolicyBase",
     "agent_actions",
+    "residual_action",
     "FOLLOWER_OBS",
     "LEADER",
     "LEADER_OBS",

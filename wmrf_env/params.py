@@ -4,10 +4,22 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from wmrf_env._validation import check_positive
+
+
+class PlantParams(Protocol):
+    """What the physics reads of a plant: :class:`RobotParams`, or per-robot arrays of the same
+    (:class:`wmrf_env.robots.base.PlantArrays`)."""
+
+    @property
+    def inertia_diag(self) -> np.ndarray: ...
+
+    @property
+    def d(self) -> float | np.ndarray: ...
 
 
 @dataclass(frozen=True)

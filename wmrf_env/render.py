@@ -3,7 +3,12 @@ window for ``"human"`` (the ``plot`` extra)."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.image import AxesImage
 
 BG = np.array([250, 250, 250], np.uint8)
 PATH = np.array([170, 170, 170], np.uint8)
@@ -100,7 +105,7 @@ class HumanWindow:
         self.plt = plt
         self.fig, self.ax = plt.subplots(figsize=(5, 5))
         self.ax.axis("off")
-        self.im = None
+        self.im: AxesImage | None = None
         self.fps = fps
 
     def show(self, frame: np.ndarray) -> None:

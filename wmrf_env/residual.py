@@ -22,8 +22,9 @@ Wrappers: :class:`ResidualEnv` (Gymnasium ``LeaderTrackingEnv`` / ``FormationEnv
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import gymnasium as gym
 import numpy as np
@@ -32,25 +33,41 @@ from gymnasium.vector import VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from wmrf_env._validation import check_int, check_nonnegative
+from baselines.mpc import MPCConfig
+from baselines.policy import ReferencePolicy
+from wmrf_env._validation import check_int, check_nonnegative, from_mapping
+from wmrf_env.interface import residual_action
+from wmrf_env.robots.atsmc import ATSMCConfig
 from wmrf_env.vector import FormationVectorEnv
 
-LEVELS = ("torque", "velocity")
+Level = Literal["torque", "velocity"]
+LEVELS: tuple[str, ...] = get_args(Level)
 
 
 @dataclass(frozen=True)
 class ResidualConfig:
-    """How the residual is combined with the reference policy."""
+    """How the residual is combined with the reference policy.
 
-    alpha: Any = 0.3  # float, or one per agent (leader first)
-    level: str = "torque"  # "torque" or "velocity"
+    ``mpc`` and ``atsmc`` configure the reference (its ``T`` and the ATSMC's ``dt`` are the
+    env's, see :class:`~baselines.policy.ReferencePolicy`); a mapping of fields (a JSON object)
+    is accepted and built into the config.
+    """
+
+    alpha: float | tuple[float, ...] = 0.3  # float, or one per agent (leader first)
+    level: Level = "torque"  # "torque" or "velocity"
     alpha_warmup_steps: int = 0  # linear ramp of alpha from 0 over this many env steps
     observe_reference: bool = True  # append the reference's normalised actions to obs
     compensation: bool = True  # the reference's adaptive law on (False: "without")
-    mpc: dict = field(default_factory=dict)  # MPCConfig overrides of the reference
-    atsmc: dict = field(default_factory=dict)  # ATSMCConfig overrides of the reference
+    mpc: MPCConfig = field(default_factory=MPCConfig)  # the reference's MPCs
+    atsmc: ATSMCConfig = field(default_factory=ATSMCConfig)  # the reference's ATSMC gains
 
     def __post_init__(self) -> None:
+        for name, cls in (("mpc", MPCConfig), ("atsmc", ATSMCConfig)):
+            value = getattr(self, name)
+            if isinstance(value, Mapping):
+                object.__setattr__(self, name, from_mapping(cls, value, where=f"residual.{name}"))
+            elif not isinstance(value, cls):
+                raise TypeError(f"{name} must be a {cls.__name__} or a mapping, got {value!r}")
         a = np.atleast_1d(np.asarray(self.alpha, dtype=float))
         if a.ndim != 1 or not np.all(np.isfinite(a)) or np.any(a < 0):
             raise ValueError(f"alpha must be >= 0 (a float or one per agent), got {self.alpha!r}")
@@ -64,10 +81,6 @@ class _ResidualCore:
     """Reference policy + combination rule for B envs of one formation config."""
 
     def __init__(self, env_config, residual: ResidualConfig, batch: int) -> None:
-        from baselines.mpc import MPCConfig
-        from baselines.policy import ReferencePolicy
-        from wmrf_env.robots.atsmc import ATSMCConfig
-
         cfg = env_config
         self.cfg, self.res, self.B = cfg, residual, batch
         self.R = 1 + cfg.n_followers
@@ -90,8 +103,8 @@ class _ResidualCore:
         self.offset_leader = residual.level == "torque" and modes[0] == "velocity"
         self.policy = ReferencePolicy(
             cfg,
-            MPCConfig(**residual.mpc),
-            ATSMCConfig(**residual.atsmc),
+            residual.mpc,
+            residual.atsmc,
             compensation=residual.compensation,
             batch=batch,
         )
@@ -118,18 +131,16 @@ class _ResidualCore:
         al = self.scale()[None, :, None]
         self.steps += 1
         if self.offset_leader:
-            exec_a = self.a_ref + al * r
-            exec_a[:, 0] = self.a_ref[:, 0]
+            # the leader's residual becomes a torque offset (N) inside the env's inner loop
+            al = al.copy()
             offset = al[:, 0] * r[:, 0] * self.u_max
-            raw = exec_a
-            out = np.clip(exec_a, -1.0, 1.0)
-            clipped = np.abs(raw - out)
-            clipped[:, 0] = 0.0  # the env reports the torque saturation itself
+            al[:, 0] = 0.0
         else:
             offset = None
-            raw = self.a_ref + al * r
-            out = np.clip(raw, -1.0, 1.0)
-            clipped = np.abs(raw - out)
+        out, raw = residual_action(self.a_ref, r, al)
+        clipped = np.abs(raw - out)
+        if offset is not None:
+            clipped[:, 0] = 0.0  # the env reports the torque saturation itself
         info = {"reference_action": self.a_ref.copy(), "residual": r.copy(), "clipped": clipped}
         return out, offset, info
 
@@ -168,18 +179,18 @@ class ResidualEnv(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.core.policy.reset()
-        self.core.reference(self.env.unwrapped.full_state())  # type: ignore[attr-defined]
+        self.core.reference(self.env.unwrapped.full_state())
         return self._aug(obs), info
 
     def step(self, action):
         out, offset, rinfo = self.core.combine(action)
         base = self.env.unwrapped
         if self.core.offset_leader:
-            base.set_leader_torque_offset(offset)  # type: ignore[attr-defined]
+            base.set_leader_torque_offset(offset)
         obs, r, term, trunc, info = self.env.step(out.reshape(-1))
         info = dict(info, **{k: v[0] for k, v in rinfo.items()})
         if not (term or trunc):
-            self.core.reference(base.full_state())  # type: ignore[attr-defined]
+            self.core.reference(base.full_state())
         return self._aug(obs), r, term, trunc, info
 
 

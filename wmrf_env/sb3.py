@@ -24,7 +24,7 @@ except ImportError as exc:  # pragma: no cover - exercised without the extra
     raise ImportError("wmrf_env.sb3 needs stable-baselines3: pip install 'wmrf-env[rl]'") from exc
 from gymnasium import spaces
 
-from wmrf_env.envs.core import FOLLOWER_OBS, OBS_LIMIT
+from wmrf_env.interface import FOLLOWER_OBS, OBS_LIMIT, residual_action
 from wmrf_env.vector import FormationVectorEnv
 
 
@@ -147,8 +147,14 @@ class SharedFollowerVecEnv(_Plumbing):
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         super().__init__(num_envs * self.n, obs_space, act_space)
         self._actions: np.ndarray | None = None
-        self._seed: int | None = None
+        self._seed: int | list[int] | None = None
         self._ref: np.ndarray | None = None
+
+    def reset_to(self, seeds) -> np.ndarray:
+        """Reset formation ``i`` with ``seeds[i]`` (``num_envs`` ints, e.g. validation seeds);
+        returns the followers' observations as :meth:`reset` does."""
+        self._seed = [int(s) for s in seeds]
+        return self.reset()
 
     def _reference(self) -> None:
         acts = self.policy(self.venv.full_state())
@@ -159,7 +165,9 @@ class SharedFollowerVecEnv(_Plumbing):
         fo = full_obs[:, lead:].reshape(-1, len(FOLLOWER_OBS))
         if self.alpha is None:
             return fo
-        r = (self._ref if ref is None else ref)[:, 1:].reshape(-1, 2)
+        src = self._ref if ref is None else ref
+        assert src is not None  # _reference() runs before any observation is built
+        r = src[:, 1:].reshape(-1, 2)
         return np.concatenate([fo, np.clip(r, -1, 1).astype(np.float32)], axis=1)
 
     def reset(self) -> np.ndarray:
@@ -181,7 +189,7 @@ class SharedFollowerVecEnv(_Plumbing):
         ref = self._ref
         fa = self._actions.reshape(B, n, 2).astype(float)
         if self.alpha is not None:
-            fa = np.clip(ref[:, 1:] + self.alpha * fa, -1.0, 1.0)
+            fa, _ = residual_action(ref[:, 1:], fa, self.alpha)
         acts = np.concatenate([ref[:, 0], fa.reshape(B, 2 * n)], axis=1)
         obs, _, term, trunc, info = self.venv.step(acts)
         # per-follower rewards of the task (column 0 is the leader's)

@@ -11,6 +11,19 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 
+def settling_time(t: np.ndarray, err: np.ndarray, bound: float) -> float | None:
+    """The first sample time ``t_k`` from which ``|err| <= bound`` holds (every component of
+    ``err`` (K,) or (K, m)) to the end of the record; ``None`` if the last sample is out.
+
+    ``wmrf paper`` reports the ``None``; ``wmrf bench`` counts it as the episode length."""
+    e = np.abs(np.asarray(err, dtype=float))
+    bad = e > bound if e.ndim == 1 else np.any(e > bound, axis=-1)
+    if not bad.any():
+        return float(t[0])
+    last = int(np.flatnonzero(bad)[-1])
+    return None if last + 1 >= len(t) else float(t[last + 1])
+
+
 def iqm(x: np.ndarray, axis: int = -1) -> np.ndarray | float:
     """Interquartile mean: mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``)."""
     from scipy.stats import trim_mean
@@ -29,7 +42,7 @@ def _rng_kwarg() -> str:
 
 def stratified_bootstrap_ci(
     groups: Sequence[np.ndarray],
-    stat: Callable[[np.ndarray], np.ndarray],
+    stat: Callable[[np.ndarray], np.ndarray | float],
     n_boot: int = 2000,
     seed: int = 0,
     confidence: float = 0.95,
@@ -87,7 +100,7 @@ def bootstrap_ci(
     x: np.ndarray,
     n_boot: int = 10_000,
     seed: int = 0,
-    stat: Callable[[np.ndarray], np.ndarray] | None = None,
+    stat: Callable[[np.ndarray], np.ndarray | float] | None = None,
     confidence: float = 0.95,
 ) -> tuple[float, float]:
     """Percentile-bootstrap CI (95 % by default) of the mean (or ``stat``) of one sample.

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from wmrf_env._validation import check_finite, check_int, check_positive
+from wmrf_env._validation import check_fields, check_int, check_positive
 from wmrf_env.formation import wrap_angle
 
 
@@ -75,10 +75,7 @@ class Circle(Trajectory):
     name: str = "circle"
 
     def __post_init__(self) -> None:
-        check_finite("cx", self.cx)
-        check_finite("cy", self.cy)
-        check_positive("radius", self.radius)
-        check_finite("rate", self.rate)
+        check_fields(self, finite=("cx", "cy", "rate"), positive=("radius",))
         if self.rate == 0.0:
             raise ValueError("rate must be non-zero (use Line for straight paths), got 0.0")
 
@@ -108,10 +105,7 @@ class Line(Trajectory):
     name: str = "line"
 
     def __post_init__(self) -> None:
-        check_finite("x0", self.x0)
-        check_finite("y0", self.y0)
-        check_finite("heading", self.heading)
-        check_positive("speed", self.speed)
+        check_fields(self, finite=("x0", "y0", "heading"), positive=("speed",))
 
     def sample(self, t) -> ReferenceSample:
         t = np.asarray(t, dtype=float)
@@ -140,11 +134,7 @@ class FigureEight(Trajectory):
     name: str = "figure_eight"
 
     def __post_init__(self) -> None:
-        check_finite("cx", self.cx)
-        check_finite("cy", self.cy)
-        check_positive("a", self.a)
-        check_positive("b", self.b)
-        check_positive("rate", self.rate)
+        check_fields(self, finite=("cx", "cy"), positive=("a", "b", "rate"))
 
     def sample(self, t) -> ReferenceSample:
         t = np.asarray(t, dtype=float)

@@ -23,9 +23,9 @@ from pathlib import Path
 from wmrf_env._io import atomic_write_bytes, jsonable
 from wmrf_env.bench import report
 from wmrf_env.bench.backends import BACKENDS, run_local, run_ray
-from wmrf_env.bench.controllers import DEFAULT_CONTROLLERS, resolve_controller
+from wmrf_env.bench.controllers import DEFAULT_CONTROLLERS, ControllerSpec, resolve_controller
 from wmrf_env.bench.runner import Cell, make_cell
-from wmrf_env.bench.suites import DEFAULT_SUITE, get_suite, suite_hash, validate_seeds
+from wmrf_env.bench.suites import DEFAULT_SUITE, Suite, get_suite, suite_hash, validate_seeds
 
 
 class Progress:
@@ -94,7 +94,7 @@ def plan(
     scenarios=None,
     seeds=None,
     seconds: float | None = None,
-) -> tuple[object, list, list[Cell]]:
+) -> tuple[Suite, list[ControllerSpec], list[Cell]]:
     """Resolve every name and build the cells; all bad input fails here, before any run."""
     suite = get_suite(suite_name)
     specs = [resolve_controller(c) for c in (controllers or DEFAULT_CONTROLLERS)]

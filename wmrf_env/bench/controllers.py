@@ -8,9 +8,10 @@ an :class:`Agent` for one scenario and a batch of episodes. Built-ins (:data:`BU
   ``mu = 1000`` and a 0.02 boundary layer: the best point of ``wmrf eval --retune``'s grid
   on the validation seeds of the leader-tracking task (tuned without followers);
 
-``options`` of a reference: ``mpc`` (every MPC), ``follower_mpc`` (the followers' MPCs, if
-they differ), ``atsmc`` overrides,
-``compensation`` and ``limits`` (the ATSMC gets the scenario's ``u_max``).
+``options`` are typed per kind (:data:`OPTIONS`; a mapping of fields is built into them):
+:class:`ReferenceOptions` (``mpc`` for every MPC, ``follower_mpc`` for the followers' MPCs if
+they differ, ``atsmc``, ``compensation``, and ``limits``: the ATSMC gets the scenario's
+``u_max``), :class:`~baselines.classical.ClassicalConfig`, :class:`ModelOptions`.
 * ``reference_limits``: paper gains; the ATSMC knows the scenario's actuator limits ``u_max``
   and uses projection anti-windup on its adaptive estimate;
 * ``reference_smooth``: ``reference_limits`` plus a 0.05 boundary layer on the ATSMC's
@@ -29,34 +30,82 @@ Adding a controller: an :class:`Agent` subclass registered in :data:`AGENTS` und
 from __future__ import annotations
 
 import abc
+import dataclasses
 import hashlib
 import json
 import re
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from baselines.classical import ClassicalConfig, ClassicalPolicy
+from baselines.mpc import MPCConfig
+from baselines.policy import ReferencePolicy
+from training.stats_io import STATS_FILE
+from wmrf_env._validation import from_mapping
+from wmrf_env.interface import LEADER_OBS, residual_action, torque_mask
+from wmrf_env.robots.atsmc import ATSMCConfig
+
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+@dataclass(frozen=True)
+class ReferenceOptions:
+    """Settings of a ``reference`` controller (the paper's composite controller)."""
+
+    mpc: MPCConfig = field(default_factory=MPCConfig)  # every MPC (T is the scenario's)
+    atsmc: ATSMCConfig = field(default_factory=ATSMCConfig)  # gains (dt is the env step)
+    compensation: bool = True  # the adaptive law (27) on
+    limits: bool = False  # the ATSMC saturates at the scenario's u_max
+    follower_mpc: MPCConfig | None = None  # the followers' MPCs, if they differ from mpc
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """A trained run of ``wmrf train``: its folder and the checkpoint that acts."""
+
+    path: str
+    which: str = "best"
+
+
+#: kind -> options type; a kind without one (a user's own) keeps its options mapping.
+OPTIONS: dict[str, type] = {
+    "reference": ReferenceOptions,
+    "classical": ClassicalConfig,
+    "model": ModelOptions,
+}
 
 
 @dataclass(frozen=True)
 class ControllerSpec:
     name: str
     kind: str
-    options: dict = field(default_factory=dict)
+    options: Any = None  # the kind's OPTIONS type (a mapping of its fields is built into it)
     description: str = ""
+
+    def __post_init__(self) -> None:
+        cls = OPTIONS.get(self.kind)
+        opts = {} if self.options is None else self.options
+        if cls is not None and isinstance(opts, Mapping):
+            opts = from_mapping(cls, opts, where=f"controller {self.name!r} options")
+        elif cls is not None and not isinstance(opts, cls):
+            raise TypeError(
+                f"options of controller {self.name!r} must be a {cls.__name__} or a mapping, "
+                f"got {type(opts).__name__}"
+            )
+        object.__setattr__(self, "options", opts)
 
     def fingerprint(self) -> str:
         """Hash of what determines the controller's behaviour (model files included)."""
         h = hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=repr).encode())
         if self.kind == "model":
-            run = Path(self.options["path"])
+            run = Path(self.options.path)
             h.update((run / "config.json").read_bytes())
-            h.update((run / self.options.get("which", "best") / "model.zip").read_bytes())
-            from training.stats_io import STATS_FILE
-
-            norm = run / self.options.get("which", "best") / STATS_FILE
+            h.update((run / self.options.which / "model.zip").read_bytes())
+            norm = run / self.options.which / STATS_FILE
             if norm.is_file():
                 h.update(norm.read_bytes())
         return h.hexdigest()
@@ -65,7 +114,7 @@ class ControllerSpec:
 BUILTIN: dict[str, ControllerSpec] = {
     s.name: s
     for s in (
-        ControllerSpec("reference", "reference", {}, "MPC + ATSMC, the paper's gains"),
+        ControllerSpec("reference", "reference", None, "MPC + ATSMC, the paper's gains"),
         ControllerSpec(
             "reference_retuned",
             "reference",
@@ -93,7 +142,7 @@ BUILTIN: dict[str, ControllerSpec] = {
             {"compensation": False},
             "MPC + ATSMC without adaptive compensation",
         ),
-        ControllerSpec("classical", "classical", {}, "Kanayama tracking + PI velocity loops"),
+        ControllerSpec("classical", "classical", None, "Kanayama tracking + PI velocity loops"),
     )
 }
 DEFAULT_CONTROLLERS = tuple(BUILTIN)
@@ -134,7 +183,7 @@ def resolve_controller(text: str) -> ControllerSpec:
     if not _NAME.match(name):
         raise ValueError(f"controller label must match {_NAME.pattern}, got {name!r}")
     return ControllerSpec(
-        name, "model", {"path": str(run.resolve())}, f"{cfg.get('mode')} {cfg.get('algo')}"
+        name, "model", ModelOptions(str(run.resolve())), f"{cfg.get('mode')} {cfg.get('algo')}"
     )
 
 
@@ -162,6 +211,10 @@ class Agent(abc.ABC):
     """What acts in one cell: ``reset``, ``act`` and optional diagnostics."""
 
     @abc.abstractmethod
+    def __init__(self, cfg, options: dict, batch: int) -> None:
+        """Build for env config ``cfg``, the spec's ``options`` and ``batch`` episodes."""
+
+    @abc.abstractmethod
     def reset(self) -> None:
         """Start the batch of episodes."""
 
@@ -183,28 +236,20 @@ def _flat(acts: dict, agents) -> np.ndarray:
 
 
 class ReferenceAgent(Agent):
-    def __init__(self, cfg, options: dict, batch: int) -> None:
-        import dataclasses
-
-        from baselines.mpc import MPCConfig
-        from baselines.policy import ReferencePolicy
-        from wmrf_env.robots.atsmc import ATSMCConfig
-
-        atsmc = dict(options.get("atsmc", {}))
-        if options.get("limits"):
-            atsmc["u_max"] = tuple(cfg.u_max)
+    def __init__(self, cfg, options: ReferenceOptions, batch: int) -> None:
+        atsmc = options.atsmc
+        if options.limits:
+            atsmc = dataclasses.replace(atsmc, u_max=tuple(cfg.u_max))
         self.policy = ReferencePolicy(
             cfg,
-            MPCConfig(**options.get("mpc", {})),
-            dataclasses.replace(ATSMCConfig(), **atsmc),
-            compensation=options.get("compensation", True),
+            options.mpc,
+            atsmc,
+            compensation=options.compensation,
             batch=batch,
-            follower_mpc=(
-                MPCConfig(**options["follower_mpc"]) if "follower_mpc" in options else None
-            ),
+            follower_mpc=options.follower_mpc,
         )
         self.n = cfg.n_followers
-        self.has_estimate = options.get("compensation", True) and cfg.leader_action == "torque"
+        self.has_estimate = options.compensation and bool(torque_mask(cfg)[0])
 
     def reset(self) -> None:
         self.policy.reset()
@@ -243,10 +288,8 @@ class ReferenceAgent(Agent):
 
 
 class ClassicalAgent(Agent):
-    def __init__(self, cfg, options: dict, batch: int) -> None:
-        from baselines.classical import ClassicalConfig, ClassicalPolicy
-
-        self.policy = ClassicalPolicy(cfg, ClassicalConfig(**options), batch=batch)
+    def __init__(self, cfg, options: ClassicalConfig, batch: int) -> None:
+        self.policy = ClassicalPolicy(cfg, options, batch=batch)
         self.n = cfg.n_followers
 
     def reset(self) -> None:
@@ -259,35 +302,38 @@ class ClassicalAgent(Agent):
 class ModelAgent(ReferenceAgent):
     """A trained leader policy (residual on the reference, or pure); followers: reference."""
 
-    def __init__(self, cfg, options: dict, batch: int) -> None:
+    def __init__(self, cfg, options: ModelOptions, batch: int) -> None:
         from training.train import load_controller
 
-        ctrl = load_controller(options["path"], options.get("which", "best"))
+        ctrl = load_controller(options.path, options.which)
         res = ctrl.residual
         super().__init__(
-            cfg,
-            {"mpc": res.mpc, "atsmc": res.atsmc, "compensation": res.compensation},
-            batch,
+            cfg, ReferenceOptions(res.mpc, res.atsmc, compensation=res.compensation), batch
         )
         self.ctrl = ctrl
         self.alpha = float(np.atleast_1d(np.asarray(res.alpha, dtype=float))[0])
         # pure runs train on the plain env (no reference in the observation)
         self.observe_reference = res.observe_reference and ctrl.mode != "pure"
+        if res.level != "torque":
+            raise ValueError(
+                f"model {options.path}: residual level {res.level!r}; the bench's "
+                "torque-mode leader takes level='torque' residuals only"
+            )
         dim = int(np.prod(ctrl.model.observation_space.shape))
-        want = 12 + (2 if self.observe_reference else 0)
+        want = len(LEADER_OBS) + (2 if self.observe_reference else 0)
         if dim != want:
-            raise ValueError(f"model {options['path']}: observation size {dim}, expected {want}")
+            raise ValueError(f"model {options.path}: observation size {dim}, expected {want}")
 
     def act(self, state, follower_view, obs):
         a = self.reference_actions(state, follower_view)
-        lo = np.asarray(obs[:, :12], dtype=np.float32)
+        lo = np.asarray(obs[:, : len(LEADER_OBS)], dtype=np.float32)
         if self.observe_reference:
             lo = np.concatenate([lo, np.clip(a[:, :2], -1, 1).astype(np.float32)], axis=1)
         r = self.ctrl.act(lo)
         if self.ctrl.mode == "pure":
             a[:, :2] = np.clip(r, -1.0, 1.0)
         else:
-            a[:, :2] = np.clip(a[:, :2] + self.alpha * r, -1.0, 1.0)
+            a[:, :2], _ = residual_action(a[:, :2], r, self.alpha)
         return a
 
 

@@ -37,7 +37,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from wmrf_env.stats import bootstrap_ci, iqm, stratified_bootstrap_ci
+from wmrf_env.stats import bootstrap_ci, iqm, settling_time, stratified_bootstrap_ci
 
 SETTLE_TOL = 0.05  # m, the paper's leader error bound
 # The scalar per-episode metrics, in table order, with units.
@@ -70,14 +70,10 @@ def _max(x: np.ndarray) -> float:
     return float(np.max(x)) if np.size(x) else float("nan")
 
 
-def settling_time(err_norm: np.ndarray, t: np.ndarray, tol: float = SETTLE_TOL) -> float:
-    """First ``t_k`` from which ``err_norm <= tol`` to the end; ``t[-1]`` if the end is out."""
-    out = np.flatnonzero(err_norm > tol)
-    if out.size == 0:
-        return float(t[0])
-    if out[-1] == len(t) - 1:
-        return float(t[-1])
-    return float(t[out[-1] + 1])
+def _settling(t: np.ndarray, err_norm: np.ndarray) -> float:
+    """:func:`wmrf_env.stats.settling_time` at 0.05 m; the episode's end if it never settles."""
+    st = settling_time(t, err_norm, SETTLE_TOL)
+    return float(t[-1]) if st is None else st
 
 
 def episode_metrics(
@@ -117,7 +113,7 @@ def episode_metrics(
     m: dict = {
         "leader_rmse": float(np.sqrt(_mean(e[S] ** 2))),
         "leader_max": _max(e[S]),
-        "settling_time": settling_time(e, t),
+        "settling_time": _settling(t, e),
         "formation_rmse_per": [float(np.sqrt(_mean(fe[S, i] ** 2))) for i in range(n)],
         "formation_max_per": [_max(fe[S, i]) for i in range(n)],
         "effort": _mean(np.sum(u[S] ** 2, axis=1)),

@@ -268,10 +268,9 @@ def markdown(result: dict) -> str:
                     vals.append(_cell(r, scale))
                 elif stat == "qp":
                     qs = [idx.get((c, s, f"qp_time_{q}")) for q in ("p50", "p95", "max")]
+                    found = [q for q in qs if q and q["n"]]
                     vals.append(
-                        " / ".join(_fmt(q["iqm"]) for q in qs)
-                        if all(q and q["n"] for q in qs)
-                        else "-"
+                        " / ".join(_fmt(q["iqm"]) for q in found) if len(found) == len(qs) else "-"
                     )
                 elif stat == "mean":
                     vals.append(_fmt(r["mean"], scale) if r and r["n"] else "-")
@@ -319,6 +318,7 @@ def summary_screen(result: dict) -> str:
             if lr is None:
                 vals.append(f"{'-':>14}")
                 continue
+            assert fr is not None  # leader_rmse and formation_rmse are aggregated together
             txt = f"{_mm(lr['iqm'])}/{_mm(fr['iqm'])}"
             k = int(round(fl["mean"] * fl["n"])) if fl and fl["n"] else 0
             vals.append(f"{txt + ('' if not k else f' F{k}'):>14}")
@@ -349,15 +349,18 @@ def plot(result: dict) -> bytes | None:
     width = 0.8 / max(len(ctrls), 1)
     for ax, (metric, label, log, stat) in zip(axes, panels):
         for j, c in enumerate(ctrls):
-            y, lo, hi = [], [], []
+            ys, los, his = [], [], []
             for s in scen:
                 r = idx.get((c, s, metric))
-                ok = r is not None and r["n"] > 0
-                y.append(r[stat] if ok else np.nan)
-                ci = r[f"{stat}_ci95"] if ok else [np.nan, np.nan]
-                lo.append(ci[0])
-                hi.append(ci[1])
-            y, lo, hi = (np.asarray(a, dtype=float) for a in (y, lo, hi))
+                if r is not None and r["n"] > 0:
+                    ys.append(r[stat])
+                    ci = r[f"{stat}_ci95"]
+                else:
+                    ys.append(np.nan)
+                    ci = [np.nan, np.nan]
+                los.append(ci[0])
+                his.append(ci[1])
+            y, lo, hi = (np.asarray(a, dtype=float) for a in (ys, los, his))
             xs = x - 0.4 + width * (j + 0.5)
             if metric == "failed":
                 ax.bar(xs, y, width, label=c)

@@ -22,6 +22,14 @@ from wmrf_env._io import jsonable
 from wmrf_env.bench.controllers import ControllerSpec, build
 from wmrf_env.bench.metrics import episode_metrics, floor_failure
 from wmrf_env.bench.suites import Scenario, get_suite, suite_hash
+from wmrf_env.dynamics import POSE, VEL
+from wmrf_env.formation import formation_to_pose
+from wmrf_env.interface import StateLayout
+from wmrf_env.loop import run_batch
+from wmrf_env.vector import FormationVectorEnv
+
+POS = slice(0, 2)  # [x, y] of a robot state
+LEADER = StateLayout(0).leader  # the leader's block of the global state
 
 
 @dataclass(frozen=True)
@@ -83,16 +91,13 @@ class Measurement:
             m[:, self.cols] += noise * self.sigma
         if not self.D:
             return m, m
-        self.buf.append(m[:, 0:6].copy())
+        self.buf.append(m[:, LEADER].copy())
         fv = m.copy()
-        fv[:, 0:6] = self.buf[0]
+        fv[:, LEADER] = self.buf[0]
         return m, fv
 
 
 def _simulate(cell: Cell) -> tuple[list[dict], dict]:
-    from wmrf_env.formation import formation_to_pose
-    from wmrf_env.vector import FormationVectorEnv
-
     suite = get_suite(cell.suite)
     sc = suite.scenario(cell.scenario)
     cfg = sc.env_config(cell.seconds)
@@ -116,44 +121,33 @@ def _simulate(cell: Cell) -> tuple[list[dict], dict]:
         "pd": np.zeros((K, B, n, 2)),
     }
     has_est = True
-    alive = np.ones(B, dtype=bool)
-    failed = np.zeros(B, dtype=bool)
-    reasons = [""] * B
-    length = np.zeros(B, dtype=np.int64)
-    for k in range(K):
+
+    def act(k: int, obs) -> np.ndarray:
+        nonlocal has_est
         s_meas, fview = meas(venv.full_state())
-        a = np.array(agent.act(s_meas, fview, obs), dtype=float).reshape(B, 2 * R)
-        bad = alive & ~np.isfinite(a).all(axis=1)
-        for i in np.flatnonzero(bad):
-            reasons[i] = "controller returned non-finite actions"
-        failed |= bad
-        alive &= ~bad
-        a[~np.isfinite(a).all(axis=1)] = 0.0
+        a = agent.act(s_meas, fview, obs)
         est = agent.estimate()
         if est is None:
             has_est = False
         else:
             rec["F_hat"][k] = est
-        obs, _, term, trunc, info = venv.step(a)
+        return a
+
+    def record(k: int, info: dict, alive: np.ndarray) -> None:
         rec["e"][k] = info["tracking_error"]
         rec["u"][k] = info["applied_input"]
         rec["F"][k] = info["disturbance"]
-        rec["p"][k, :, 0] = eng.leader[:, 0:2]
-        rec["vel"][k, :, 0] = eng.leader[:, 4:6]
+        rec["p"][k, :, 0] = eng.leader[:, POS]
+        rec["vel"][k, :, 0] = eng.leader[:, VEL]
         if n:
-            rec["p"][k, :, 1:] = eng.followers[..., 0:2]
-            rec["vel"][k, :, 1:] = eng.followers[..., 4:6]
+            rec["p"][k, :, 1:] = eng.followers[..., POS]
+            rec["vel"][k, :, 1:] = eng.followers[..., VEL]
             rec["X"][k] = eng.formation()
-            d = eng._leader_d()
-            rec["pd"][k] = formation_to_pose(eng.leader[:, None, 0:3], eng.slots, d)[..., 0:2]
-        length[alive] = k + 1
-        newly = alive & term
-        for i in np.flatnonzero(newly):
-            reasons[i] = str(info["termination_reason"][i]) or "terminated"
-        failed |= newly
-        alive &= ~(term | trunc)
-        if not alive.any():
-            break
+            pd = formation_to_pose(eng.leader[:, None, POSE], eng.slots, eng.leader_d())
+            rec["pd"][k] = pd[..., POS]
+
+    book = run_batch(venv.step, act, obs, B, K, record)
+    failed, reasons, length = book.failed, book.reasons, book.length
     qp = agent.qp_records(B)
     bounds = _mpc_bounds()
     dt = cfg.resolved_step_dt

@@ -79,8 +79,8 @@ class FormationTask:
         if not finite.all():
             bad = np.nonzero(~finite)[0]
             self.engine.restore_rows(snap, bad)
-            for i in bad:
-                reasons[i] = "non_finite_state"
+            for b in bad:
+                reasons[b] = "non_finite_state"
         e = self.engine.leader_error()
         fe = self.engine.formation_error()
         rho = self.engine.formation()[..., 0]

@@ -87,6 +87,7 @@ class _Renderer:
     def frame(self) -> np.ndarray:
         if self.canvas is None:
             self.reset()
+        assert self.canvas is not None  # reset() made it
         return draw_scene(
             self.canvas,
             self.path,
@@ -205,7 +206,7 @@ class FormationParallelEnv(ParallelEnv):
     * v0: initial release. ``max_cycles`` keyword added in wmrf-env 0.2.0 (no behaviour change).
     """
 
-    metadata = {
+    metadata: dict[str, Any] = {
         "render_modes": RENDER_MODES,
         "name": "formation_v0",
         "render_fps": 10,
@@ -306,14 +307,52 @@ class FormationParallelEnv(ParallelEnv):
         self._renderer.close()
 
 
+GYM_VERSION_HISTORY = """
+    ## Version History
+
+    * v1: the time limit is decided by the configuration alone (``episode_seconds / step_dt``
+      steps in every action mode); v0's registered step limit overrode it.
+    * v0: initial release.
+"""
+
+
 class _GymBase(gym.Env):
     metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
 
-    def __init__(self, config: FormationConfig, render_mode: str | None) -> None:
-        self.config = config
-        self.task = FormationTask(config, 1)
+    #: config fields that default differently in this view (when no ``config`` is passed)
+    DEFAULTS: dict[str, Any] = {}
+
+    def __init__(
+        self,
+        config: FormationConfig | None = None,
+        *,
+        preset: str | None = "random",
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if config is None:
+            overrides = {**self.DEFAULTS, **overrides}
+        self.config = cfg = _resolve_config(config, preset, overrides)
+        self.action_space, self.observation_space = self._spaces(cfg)
+        self.task = FormationTask(cfg, 1)
         self.render_mode = render_mode
         self._renderer = _Renderer(self.task, render_mode, self.metadata["render_fps"])
+
+    def _spaces(self, cfg: FormationConfig) -> tuple[spaces.Box, spaces.Box]:
+        """``(action_space, observation_space)`` of this view; each env defines them."""
+        raise NotImplementedError
+
+    def _observation(self) -> np.ndarray:
+        """The agent's observation now; each env defines it."""
+        raise NotImplementedError
+
+    def _reward(self, r: np.ndarray) -> float:
+        """The agent's reward from the task's per-robot rewards ``r`` (1 + n,)."""
+        raise NotImplementedError
+
+    def _info(self, reasons) -> dict:
+        """The agent's info dict for termination ``reasons`` (None at reset)."""
+        raise NotImplementedError
 
     def state(self) -> np.ndarray:
         """Global state, as ``FormationParallelEnv.state()``."""
@@ -408,30 +447,17 @@ class LeaderTrackingEnv(_GymBase):
     >>> obs, info = env.reset(seed=0)
     >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
-    ## Version History
-
-    * v1: the time limit is decided by the configuration alone (``episode_seconds / step_dt``
-      steps in every action mode); v0's registered step limit overrode it.
-    * v0: initial release.
     """
 
-    def __init__(
-        self,
-        config: FormationConfig | None = None,
-        *,
-        preset: str | None = "random",
-        render_mode: str | None = None,
-        **overrides: Any,
-    ) -> None:
-        if config is None:
-            overrides.setdefault("leader_action", "torque")
-            overrides.setdefault("n_followers", 0)
-        cfg = _resolve_config(config, preset, overrides)
+    __doc__ = (__doc__ or "") + GYM_VERSION_HISTORY
+
+    DEFAULTS = {"leader_action": "torque", "n_followers": 0}
+
+    def _spaces(self, cfg: FormationConfig) -> tuple[spaces.Box, spaces.Box]:
         if cfg.n_followers != 0:
             raise ValueError(f"n_followers must be 0 for LeaderTracking, got {cfg.n_followers}")
-        super().__init__(cfg, render_mode)
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (len(LEADER_OBS),), np.float32)
+        act = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        return act, spaces.Box(-OBS_LIMIT, OBS_LIMIT, (len(LEADER_OBS),), np.float32)
 
     def _observation(self) -> np.ndarray:
         return self.task.observations(self.np_random)[0][0]
@@ -485,27 +511,15 @@ class FormationEnv(_GymBase):
     >>> obs.shape
     (48,)
 
-    ## Version History
-
-    * v1: the time limit is decided by the configuration alone (``episode_seconds / step_dt``
-      steps in every action mode); v0's registered step limit overrode it.
-    * v0: initial release.
     """
 
-    def __init__(
-        self,
-        config: FormationConfig | None = None,
-        *,
-        preset: str | None = "random",
-        render_mode: str | None = None,
-        **overrides: Any,
-    ) -> None:
-        super().__init__(_resolve_config(config, preset, overrides), render_mode)
-        n = self.config.n_followers
-        self.action_space = spaces.Box(-1.0, 1.0, (2 * (1 + n),), np.float32)
-        self.observation_space = spaces.Box(
-            -OBS_LIMIT, OBS_LIMIT, (len(LEADER_OBS) + n * len(FOLLOWER_OBS),), np.float32
-        )
+    __doc__ = (__doc__ or "") + GYM_VERSION_HISTORY
+
+    def _spaces(self, cfg: FormationConfig) -> tuple[spaces.Box, spaces.Box]:
+        n = cfg.n_followers
+        act = spaces.Box(-1.0, 1.0, (2 * (1 + n),), np.float32)
+        obs_dim = len(LEADER_OBS) + n * len(FOLLOWER_OBS)
+        return act, spaces.Box(-OBS_LIMIT, OBS_LIMIT, (obs_dim,), np.float32)
 
     def _observation(self) -> np.ndarray:
         lo, fo = self.task.observations(self.np_random)

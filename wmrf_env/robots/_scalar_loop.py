@@ -10,8 +10,13 @@ against the batched numpy path.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from wmrf_env.robots.velocity_loop import LogSink
 
 
 def _sgn(x: float) -> float:
@@ -29,7 +34,7 @@ def leader_period_scalar(
     atsmc,
     plant,
     torque_offset: np.ndarray | None,
-    log: dict[str, np.ndarray] | None,
+    log: Mapping[str, LogSink] | None,
     log_start: int,
 ):
     cfg = atsmc.config
@@ -134,7 +139,7 @@ def leader_period_scalar(
         th = th + (h / 6.0) * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
         xv = xv + h * v + (0.5 * h * h) * a0
         v, w = v1, w1
-    if keep:
+    if log is not None:
         sl = slice(log_start, log_start + n)
         log["u"][sl] = r_u
         log["u_raw"][sl] = r_ur

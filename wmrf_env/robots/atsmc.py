@@ -16,7 +16,7 @@ conditional integration (freeze a channel's estimate while its actuator saturate
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 
@@ -28,7 +28,8 @@ def sig(x: np.ndarray, alpha) -> np.ndarray:
     return np.sign(x) * np.abs(x) ** alpha
 
 
-ANTI_WINDUP = ("none", "projection", "conditional")
+AntiWindup = Literal["none", "projection", "conditional"]
+ANTI_WINDUP: tuple[str, ...] = get_args(AntiWindup)
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ class ATSMCConfig:
     boundary_layer: float = 0.0  # phi; 0 means the pure sgn of (26)
     adaptation: bool = True  # False: "without compensation", F_hat = 0
     u_max: tuple[float, float] | None = None  # N, actuator limits on [u1, u2]; None = none
-    anti_windup: str = "none"  # "none" | "projection" | "conditional"
+    anti_windup: AntiWindup = "none"  # "none" | "projection" | "conditional"
     F_hat_max: tuple[float, float] = (50.0, 50.0)  # N, projection box |F_hat_i| <= F_hat_max_i
     dt: float = 1e-3  # s, inner control/integration step
 

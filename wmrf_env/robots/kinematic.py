@@ -36,7 +36,7 @@ class KinematicRobot(RobotModel):
             command,
             dt,
             ctx.plant.d,
-            substeps=self.settings.kinematic_substeps,  # type: ignore[arg-type]
+            substeps=self.settings.kinematic_substeps,
         )
         new[..., XV] += dt * command[..., 0]
         new[..., VEL] = command

@@ -26,7 +26,7 @@ def hold_torque(
     for j in range(substeps):
         F = dist(t + j * h, state[..., VEL])
         Fsum += F
-        state = step_robot(state, u, F, h, plant)  # type: ignore[arg-type]
+        state = step_robot(state, u, F, h, plant)
     return state, Fsum / substeps
 
 

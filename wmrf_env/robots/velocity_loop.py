@@ -11,13 +11,14 @@ MPC -> ATSMC: ``v^d`` is ramped linearly over the period from ``v^d(k-1)`` to ``
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Mapping
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
 from wmrf_env.disturbances import Disturbance, split_disturbance
 from wmrf_env.dynamics import step_robot
-from wmrf_env.params import RobotParams
+from wmrf_env.params import PlantParams
 from wmrf_env.robots._scalar_loop import leader_period_scalar
 from wmrf_env.robots.atsmc import ATSMC, ATSMCState
 
@@ -39,6 +40,23 @@ class LeaderLoopState(NamedTuple):
     vd_prev: np.ndarray  # (..., 2) v^d(k-1)
 
 
+def ramp(v_prev: np.ndarray, v_new: np.ndarray, T: float, tau) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (20): the command ramped linearly over a period ``T`` from ``v^d(k-1)`` to ``v^d(k)``.
+
+    Returns ``(slope, v^d(tau))``: the slope is ``z''_d`` of the ATSMC, ``tau`` the time(s)
+    since the period start. The desired position ``z^d = int v^d dt`` is integrated by the
+    caller (in closed form over a period here, step by step in a policy acting at ``dt``).
+    """
+    slope = (v_new - v_prev) / T
+    return slope, v_prev + slope * tau
+
+
+class LogSink(Protocol):
+    """Where inner-step records of one log key go: an array, or a sink that drops them."""
+
+    def __setitem__(self, key: Any, value: Any, /) -> None: ...
+
+
 INNER_LOG_KEYS = ("u", "u_raw", "s", "F_hat", "F_bar", "vel", "vd")
 
 
@@ -48,12 +66,12 @@ def leader_period(
     t0: float | np.ndarray,
     T: float,
     atsmc: ATSMC,
-    plant: RobotParams,
+    plant: PlantParams,
     disturbance: Disturbance,
     *,
     method: str = "rk4",
     torque_offset: np.ndarray | None = None,
-    log: dict[str, np.ndarray] | None = None,
+    log: Mapping[str, LogSink] | None = None,
     log_start: int = 0,
     scalar_fast_path: bool = True,
 ) -> LeaderLoopState:
@@ -69,17 +87,17 @@ def leader_period(
     dt = atsmc.config.dt
     n = inner_steps(T, dt)
     robot, ctrl, z_d0, vd_prev = loop
-    slope = (vd_new - vd_prev) / T  # z''_d of the ramp
     t0 = np.asarray(t0, dtype=float)
     u_max = atsmc.u_max
     # Everything open-loop over the period is evaluated for all inner times at once.
     tau = (np.arange(n) * dt).reshape((n,) + (1,) * (np.ndim(vd_prev)))
-    vd_all = vd_prev + slope * tau
+    slope, vd_all = ramp(vd_prev, vd_new, T, tau)  # eq. (20); slope = z''_d
     zd_all = z_d0 + vd_prev * tau + 0.5 * slope * tau * tau
     d_time, d_vel = split_disturbance(disturbance)
     t_all = t0 + tau[..., 0]
     F_time = None if d_time is None else d_time(t_all, vd_all)
     if scalar_fast_path and robot.ndim == 1 and d_vel is None and method == "rk4":
+        assert F_time is not None  # no velocity-dependent part: all of it is time-only
         r, E, F_hat = leader_period_scalar(
             robot,
             ctrl.E,
@@ -107,6 +125,7 @@ def leader_period(
             if u_max is not None:
                 u = np.clip(u, -u_max, u_max)
         if d_vel is None:
+            assert F_time is not None  # no velocity-dependent part: all of it is time-only
             F = F_time[j]
         elif F_time is None:
             F = d_vel(t_all[j], vel)

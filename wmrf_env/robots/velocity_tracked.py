@@ -23,7 +23,7 @@ from wmrf_env.robots.base import (
     StepContext,
     plant_row,
 )
-from wmrf_env.robots.velocity_loop import LeaderLoopState, inner_steps, leader_period
+from wmrf_env.robots.velocity_loop import LeaderLoopState, LogSink, inner_steps, leader_period
 
 
 class TrackerState(NamedTuple):
@@ -76,7 +76,8 @@ class VelocityTrackedRobot(RobotModel):
         batch = robot.shape[:-1]
         single = batch == (1,)  # one robot: the scalar fast path of leader_period
         log_shape = (n_in,) + (() if single else batch) + (2,)
-        log = {k: np.empty(log_shape) for k in ("u", "F_bar")}
+        u_log, F_log = np.empty(log_shape), np.empty(log_shape)
+        log: dict[str, LogSink] = {"u": u_log, "F_bar": F_log}
         log.update({k: _NullRows() for k in ("u_raw", "s", "F_hat", "vel", "vd")})
         if single:
             ctrl = ATSMCState(aux.E[0], aux.F_hat[0])
@@ -87,16 +88,16 @@ class VelocityTrackedRobot(RobotModel):
                 t[0],
                 dt,
                 self.loop,
-                plant_row(plant, 0),  # type: ignore[arg-type]
+                plant_row(plant, 0),
                 _Row(disturbance, 0),
                 torque_offset=None if torque_offset is None else torque_offset[0],
-                log=log,  # type: ignore[arg-type]
+                log=log,
             )
             new_robot = out.robot[None]
             new_aux = TrackerState(
                 out.ctrl.E[None], out.ctrl.F_hat[None], out.z_d[None], out.vd_prev[None]
             )
-            return RobotStep(new_robot, new_aux, log["u"].mean(0)[None], log["F_bar"].mean(0)[None])
+            return RobotStep(new_robot, new_aux, u_log.mean(0)[None], F_log.mean(0)[None])
         loop = LeaderLoopState(robot, ATSMCState(aux.E, aux.F_hat), aux.z_d, aux.vd_prev)
         out = leader_period(
             loop,
@@ -104,13 +105,13 @@ class VelocityTrackedRobot(RobotModel):
             t,
             dt,
             self.loop,
-            plant,  # type: ignore[arg-type]
+            plant,
             disturbance,
             torque_offset=torque_offset,
-            log=log,  # type: ignore[arg-type]
+            log=log,
         )
         new_aux = TrackerState(out.ctrl.E, out.ctrl.F_hat, out.z_d, out.vd_prev)
-        return RobotStep(out.robot, new_aux, log["u"].mean(0), log["F_bar"].mean(0))
+        return RobotStep(out.robot, new_aux, u_log.mean(0), F_log.mean(0))
 
 
 class _NullRows:
