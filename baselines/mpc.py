@@ -705,8 +705,10 @@ class BatchedMPC:
         return np.where(act[:, None], cmd, p.u_prev)
 
     def _build_qp(self, p: _Period, rows: np.ndarray) -> tuple[QP, np.ndarray]:
-        """The condensed QPs (16)-(18) to solve for QPs ``rows``, and the free response
-        ``Lam xbar + Gam`` (Q, 3Np) of all Q."""
+        """The condensed QPs (16)-(18) to solve for QPs ``rows``, and the free response of all Q.
+
+        The free response is ``Lam xbar + Gam`` (Q, 3Np).
+        """
         cfg, nz, A = self.config, self.nz, self.A
         Lam, Psi, Gam = self.condense(p.A_T, p.B_T, p.w_T)
         xbar = np.concatenate([p.x_err, p.u_prev], axis=-1)
@@ -840,7 +842,8 @@ class BatchedLeaderMPC(BatchedMPC):
     def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0, active=None) -> np.ndarray:
         """Commands ``[v_d, w_d]`` (batch, 2) from poses (batch, 3) and references.
 
-        ``active`` (batch,) bool: re-plan only those leaders (others keep their command)."""
+        ``active`` (batch,) bool: re-plan only those leaders (others keep their command).
+        """
         cfg = self.config
         pose = np.asarray(pose, dtype=float).reshape(self.Q, 3)
         ref_pose = np.asarray(ref_pose, dtype=float).reshape(self.Q, 3)
@@ -930,8 +933,11 @@ class BatchedFollowerMPC(BatchedMPC):
     def __call__(
         self, formation, leader_vel, d: float, leader_ref_vel=None, active=None
     ) -> np.ndarray:
-        """Commands (batch, n, 2) from formation states (batch, n, 3) and leader velocities
-        (batch, 2); ``active`` (batch,) bool re-plans only those formations."""
+        """Commands (batch, n, 2) from formation states and leader velocities.
+
+        The formation states are (batch, n, 3), the leader velocities (batch, 2); ``active``
+        (batch,) bool re-plans only those formations.
+        """
         cfg, B, n = self.config, self.batch, self.n
         X = np.asarray(formation, dtype=float).reshape(B, n, 3)
         lv = np.broadcast_to(np.asarray(leader_vel, dtype=float).reshape(B, 1, 2), (B, n, 2))

@@ -184,8 +184,11 @@ class ReferencePolicy(FormationPolicyBase):
 
 
 def agent_actions(policy, out: np.ndarray, unbatched: bool = False) -> dict[str, np.ndarray]:
-    """Physical commands ``(B, 1 + n, 2)`` of ``policy`` as normalised actions per agent
-    (with the policy's ``lscale`` / ``fscale``); ``unbatched`` drops the batch axis of B = 1."""
+    """Physical commands ``(B, 1 + n, 2)`` of ``policy`` as normalised actions per agent.
+
+    The scaling is the policy's ``lscale`` / ``fscale``; ``unbatched`` drops the batch axis of
+    B = 1.
+    """
     return _agent_actions(policy.lscale, policy.fscale, out, unbatched)
 
 

@@ -612,3 +612,16 @@ def test_controller_options_are_typed_and_checked_at_definition():
         bc.ControllerSpec("c", "reference", {"bogus": 1})
     custom = bc.ControllerSpec("mine", "my_kind", {"anything": 1})  # a user's kind: as given
     assert custom.options == {"anything": 1}
+
+
+def test_a_model_trained_with_another_leader_is_refused(tmp_path):
+    import zipfile
+
+    run = tmp_path / "run"
+    (run / "best").mkdir(parents=True)
+    with zipfile.ZipFile(run / "best" / "model.zip", "w") as z:
+        z.writestr("data", "{}")
+    cfg = {"algo": "ppo", "env": {"preset": "random", "leader_action": "velocity"}}
+    (run / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ValueError, match="'velocity_tracked' leader.*suites run a 'torque'"):
+        bc.resolve_controller(str(run))

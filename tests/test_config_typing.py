@@ -64,3 +64,40 @@ def test_policy_says_when_it_replaces_an_explicit_period_or_step():
         p = ReferencePolicy(cfg, atsmc=ATSMCConfig(dt=0.005))
     assert p.atsmc.config.dt == cfg.resolved_step_dt
     assert dataclasses.is_dataclass(p.atsmc.config)
+
+
+def test_a_robot_model_per_role_by_name():
+    from wmrf_env.bench.suites import FROZEN, get_suite, suite_hash
+
+    c = make_config("random", follower_robot="velocity_tracked", inner_dt=1e-2)
+    assert (c.follower_action, c.follower_dynamics) == ("velocity", "torque")
+    assert c.robot_kind("follower") == "velocity_tracked"
+    assert c.follower_model.name == "velocity_tracked"
+    # the same robot chosen by mode strings
+    by_modes = make_config("random", follower_dynamics="torque", inner_dt=1e-2)
+    assert by_modes.robot_kind("follower") == "velocity_tracked"
+    assert dataclasses.replace(by_modes, follower_robot="velocity_tracked") == c
+    with pytest.raises(ValueError, match="takes follower_action='velocity'"):
+        make_config(follower_robot="kinematic", follower_action="torque")
+    with pytest.raises(ValueError, match="leader_robot must be one of"):
+        make_config(leader_robot="hovercraft")
+    with pytest.raises(ValueError, match="force input"):
+        make_config("random", leader_robot="kinematic")  # friction cannot act on it
+    k = make_config("random", leader_robot="kinematic", disturbance="none")
+    assert k.leader_model.name == "kinematic" and k.leader_action == "velocity"
+    # a field added at its default leaves the frozen suite's canonical form alone
+    assert suite_hash(get_suite("standard-v1")) == FROZEN["standard-v1"]
+
+
+def test_a_kinematic_leader_runs_in_the_env():
+    from wmrf_env import formation_v0
+
+    env = formation_v0.parallel_env(
+        preset="paper", leader_robot="kinematic", disturbance="none", n_followers=0
+    )
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, _, _, infos = env.step({"leader_0": np.array([0.5, 0.0], np.float32)})
+    # a kinematic robot moves at its commanded velocity: v = 0.5 * 4 m/s
+    assert infos["leader_0"]["applied_input"].tolist() == [0.0, 0.0]
+    assert env.unwrapped.task.engine.leader[0, 4] == pytest.approx(2.0)

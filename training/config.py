@@ -22,8 +22,11 @@ AGENTS: tuple[str, ...] = get_args(AgentRole)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training run: the leader (``LeaderTracking`` view of the batched env) or the
-    followers (parameter-shared, the leader driven by the reference policy)."""
+    """One training run: the leader or the followers.
+
+    The leader trains on the ``LeaderTracking`` view of the batched env; the followers are
+    parameter-shared, with the leader driven by the reference policy.
+    """
 
     agent: AgentRole = "leader"
     """"leader", or "followers" (one shared policy for every follower of every formation)."""
@@ -103,12 +106,12 @@ class TrainConfig:
 
     def env_config(self):
         from wmrf_env.config import make_config
+        from wmrf_env.envs import LeaderTrackingEnv
 
         kw = dict(self.env)
         preset = kw.pop("preset", "random")
-        if self.agent == "leader":
-            kw.setdefault("leader_action", "torque")
-            kw.setdefault("n_followers", 0)
+        if self.agent == "leader":  # the LeaderTracking view's defaults
+            kw = {**LeaderTrackingEnv.DEFAULTS, **kw}
         return make_config(preset, **kw)
 
     def residual_config(self) -> ResidualConfig:
@@ -119,8 +122,10 @@ class TrainConfig:
 
 
 def load_config(path: str | None, overrides: list[str] | None = None) -> TrainConfig:
-    """A config from a JSON file (optional) with ``key=value`` overrides (JSON values;
-    dotted keys set nested fields, e.g. ``residual.alpha=0.5``)."""
+    """A config from a JSON file (optional) with ``key=value`` overrides.
+
+    The values are JSON; dotted keys set nested fields, e.g. ``residual.alpha=0.5``.
+    """
     data: dict[str, Any] = {}
     if path is not None:
         p = Path(path)

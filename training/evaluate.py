@@ -109,8 +109,10 @@ def summarize(x: np.ndarray) -> dict[str, Any]:
 
 
 def run_follower_episodes(model, obs_stats: ObsStats | None, cfg) -> np.ndarray:
-    """Formation RMSE ``sqrt(mean_t |X - X^d|^2)`` (after 5 s) per validation seed, for a
-    follower policy trained with :class:`~wmrf_env.sb3.SharedFollowerVecEnv`."""
+    """Formation RMSE ``sqrt(mean_t |X - X^d|^2)`` (after 5 s) per validation seed.
+
+    The policy is a follower policy trained with :class:`~wmrf_env.sb3.SharedFollowerVecEnv`.
+    """
     from wmrf_env.sb3 import SharedFollowerVecEnv
 
     env_cfg = dataclasses.replace(cfg.env_config(), episode_seconds=cfg.eval_seconds)

@@ -45,8 +45,11 @@ class ObsStats:
     norm_reward: bool = False
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
-        """``VecNormalize.normalize_obs``: ``clip((obs - mean) / sqrt(var + eps), +-clip_obs)``,
-        as float32 (the observation unchanged, as float32, when ``norm_obs`` is false)."""
+        """``VecNormalize.normalize_obs``: ``clip((obs - mean) / sqrt(var + eps), +-clip_obs)``.
+
+        The result is float32; when ``norm_obs`` is false, it is the observation unchanged, as
+        float32.
+        """
         obs = np.asarray(obs)
         if not self.norm_obs:
             return obs.astype(np.float32)
@@ -85,8 +88,10 @@ def obs_stats_bytes(stats: ObsStats) -> bytes:
 
 
 def save_obs_stats(path: str | Path, venv_or_stats) -> None:
-    """Write a ``VecNormalize``'s (or an :class:`ObsStats`') statistics to ``path``, atomically
-    (a temporary file in the same folder, then a rename)."""
+    """Write a ``VecNormalize``'s (or an :class:`ObsStats`') statistics to ``path``, atomically.
+
+    Atomically means to a temporary file in the same folder, then a rename.
+    """
     stats = venv_or_stats if isinstance(venv_or_stats, ObsStats) else obs_stats_of(venv_or_stats)
     atomic_write_bytes(path, obs_stats_bytes(stats))
 
@@ -109,10 +114,12 @@ def load_obs_stats(path: str | Path) -> ObsStats:
 
 
 def find_obs_stats(folder: str | Path) -> ObsStats | None:
-    """The statistics saved in a model folder (``best/``, ``final/``, ``checkpoint/``), or
-    None if it has none (a run without normalisation). A folder with only the pickle of an
-    older run (``vecnormalize.pkl``) is refused: convert it (or retrain), pickles are not
-    loaded."""
+    """The statistics saved in a model folder, or None if it has none.
+
+    Model folders: ``best/``, ``final/``, ``checkpoint/``; a folder has none after a run
+    without normalisation. A folder with only the pickle of an older run
+    (``vecnormalize.pkl``) is refused: convert it (or retrain), pickles are not loaded.
+    """
     folder = Path(folder)
     if (folder / STATS_FILE).is_file():
         return load_obs_stats(folder / STATS_FILE)

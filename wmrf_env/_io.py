@@ -25,7 +25,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file, fsync and rename.
 
     The file gets the usual permissions of a new file (``0o666`` less the umask), not the
-    private mode of the temporary file."""
+    private mode of the temporary file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
@@ -47,9 +48,11 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 
 def jsonable(x: Any) -> Any:
-    """A JSON-ready copy, recursively: numpy scalars and arrays to Python, tuples to lists,
-    keys to strings, and non-finite floats to ``None`` (JSON has no NaN; ``None`` reads back
-    as NaN where a number is expected)."""
+    """A JSON-ready copy, recursively.
+
+    Numpy scalars and arrays go to Python, tuples to lists, keys to strings, and non-finite
+    floats to ``None`` (JSON has no NaN; ``None`` reads back as NaN where a number is expected).
+    """
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

@@ -113,8 +113,11 @@ def _dataclass_of(tp: Any) -> type | None:
 
 
 def from_mapping(cls: type, data: Mapping[str, Any], *, where: str | None = None) -> Any:
-    """Build a dataclass from a mapping (a JSON object, ``--set`` values), rejecting unknown
-    keys by name; a field typed as a dataclass is built from a nested mapping the same way."""
+    """Build a dataclass from a mapping (a JSON object, ``--set`` values).
+
+    Unknown keys are rejected by name; a field typed as a dataclass is built from a nested
+    mapping the same way.
+    """
     label = where or cls.__name__
     if not isinstance(data, Mapping):
         raise TypeError(f"{label} must be a mapping, got {type(data).__name__}")

@@ -1,5 +1,8 @@
-"""The ``wmrf`` command line: ``wmrf paper`` reproduces the paper's Section 4; ``wmrf train``,
-``wmrf eval`` (residual RL) and ``wmrf bench`` (the benchmark suite)."""
+"""The ``wmrf`` command line.
+
+``wmrf paper`` reproduces the paper's Section 4; ``wmrf train``, ``wmrf eval`` (residual RL)
+and ``wmrf bench`` (the benchmark suite).
+"""
 
 from __future__ import annotations
 

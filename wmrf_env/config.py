@@ -20,7 +20,7 @@ from wmrf_env._validation import (
 )
 from wmrf_env.disturbances import DisturbanceRanges
 from wmrf_env.params import RobotParams
-from wmrf_env.robots import RobotModel, RobotSettings, make_robot
+from wmrf_env.robots import ROBOT_MODELS, RobotModel, RobotSettings, make_robot
 from wmrf_env.robots.atsmc import ATSMCConfig
 from wmrf_env.trajectories import Circle, FigureEight, Line, RandomSmooth, Trajectory
 
@@ -133,6 +133,11 @@ class FormationConfig:
     leader_action: ActionMode = "velocity"  # "velocity" ([v, w] tracked by the ATSMC), "torque"
     follower_action: ActionMode = "velocity"
     follower_dynamics: Dynamics = "kinematic"  # "kinematic" (paper) or "torque"
+    # The robot model of each role by name (wmrf_env.robots.ROBOT_MODELS), e.g.
+    # follower_robot="velocity_tracked"; None: chosen by the mode strings above through
+    # ROBOT_KINDS. When set, the mode strings follow the model (a conflicting one is an error).
+    leader_robot: str | None = None
+    follower_robot: str | None = None
     inner_dt: float = 1e-3  # s, inner velocity loop (ATSMC) of torque-level robots
     physics_substeps: int = 1  # RK4 substeps per torque-mode step
     kinematic_substeps: int = 10  # RK4 substeps per step of kinematic followers
@@ -179,16 +184,26 @@ class FormationConfig:
         ):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        self._apply_robot_names()
         if self.follower_action == "torque" and self.follower_dynamics != "torque":
             raise ValueError(
                 "follower_action='torque' needs follower_dynamics='torque', "
                 f"got follower_dynamics={self.follower_dynamics!r}"
             )
-        if self.disturbed in ("all", "followers") and self.follower_dynamics == "kinematic":
+        follower_cls = ROBOT_MODELS[self.robot_kind("follower")]
+        if self.disturbed in ("all", "followers") and not follower_cls.force_input:
             if self.n_followers > 0:
                 raise ValueError(
                     f"disturbed={self.disturbed!r} needs follower_dynamics='torque' "
-                    "(kinematic followers have no force input)"
+                    f"(the {follower_cls.name!r} followers have no force input)"
+                )
+        leader_cls = ROBOT_MODELS[self.robot_kind("leader")]
+        if self.disturbed in ("all", "leader") and self.disturbance != "none":
+            if not leader_cls.force_input:
+                raise ValueError(
+                    f"disturbed={self.disturbed!r} needs a leader with a force input, "
+                    f"got leader_robot={leader_cls.name!r} (use disturbed='followers' or "
+                    "disturbance='none')"
                 )
         check_positive("inner_dt", self.inner_dt)
         check_int("physics_substeps", self.physics_substeps, 1, 1000)
@@ -196,9 +211,7 @@ class FormationConfig:
         sd = self.resolved_step_dt
         check_positive("step_dt", sd)
         n = sd / self.inner_dt
-        if self.leader_action == "velocity" or (
-            self.follower_action == "velocity" and self.follower_dynamics == "torque"
-        ):
+        if leader_cls.inner_loop or follower_cls.inner_loop:
             if abs(n - round(n)) > 1e-9 or round(n) < 1:
                 raise ValueError(
                     f"inner_dt must divide step_dt={sd!r} into an integer count, "
@@ -248,10 +261,41 @@ class FormationConfig:
         return 0.01 if torque else self.T
 
     def robot_kind(self, role: Role) -> str:
-        """The robot model name of ``role`` ("leader" or "follower"), from :data:`ROBOT_KINDS`."""
+        """The robot model name of ``role`` ("leader" or "follower").
+
+        ``leader_robot`` / ``follower_robot`` if set, else the mode strings' entry of
+        :data:`ROBOT_KINDS`.
+        """
         if role == "leader":
-            return ROBOT_KINDS[("leader", self.leader_action, "torque")]
-        return ROBOT_KINDS[("follower", self.follower_action, self.follower_dynamics)]
+            return self.leader_robot or ROBOT_KINDS[("leader", self.leader_action, "torque")]
+        return (
+            self.follower_robot
+            or ROBOT_KINDS[("follower", self.follower_action, self.follower_dynamics)]
+        )
+
+    def _apply_robot_names(self) -> None:
+        """Make the mode strings follow ``leader_robot`` / ``follower_robot`` when set."""
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for role, key in (("leader", "leader_robot"), ("follower", "follower_robot")):
+            name = getattr(self, key)
+            if name is None:
+                continue
+            if name not in ROBOT_MODELS:
+                raise ValueError(
+                    f"{key} must be one of {tuple(ROBOT_MODELS)} or None, got {name!r}"
+                )
+            cls = ROBOT_MODELS[name]
+            follow: dict[str, str]
+            if role == "leader":
+                follow = {"leader_action": cls.command}
+            else:
+                dyn = "torque" if cls.force_input else "kinematic"
+                follow = {"follower_action": cls.command, "follower_dynamics": dyn}
+            for f, v in follow.items():
+                cur = getattr(self, f)
+                if cur != v and cur != defaults[f]:
+                    raise ValueError(f"{key}={name!r} takes {f}={v!r}, got {f}={cur!r}")
+                object.__setattr__(self, f, v)
 
     @functools.cached_property
     def robot_settings(self) -> RobotSettings:
@@ -266,17 +310,17 @@ class FormationConfig:
         )
 
     @functools.cached_property
-    def leader_robot(self) -> RobotModel:
+    def leader_model(self) -> RobotModel:
         """The leader's robot model (built once per config)."""
         return make_robot(self.robot_kind("leader"), self.robot_settings)
 
     @functools.cached_property
-    def follower_robot(self) -> RobotModel:
+    def follower_model(self) -> RobotModel:
         """The followers' robot model (built once per config)."""
         return make_robot(self.robot_kind("follower"), self.robot_settings)
 
     def robot(self, role: Role) -> RobotModel:
-        return self.leader_robot if role == "leader" else self.follower_robot
+        return self.leader_model if role == "leader" else self.follower_model
 
     @property
     def max_steps(self) -> int:

@@ -67,8 +67,8 @@ class FormationEngine:
         self.dt = cfg.resolved_step_dt
         self.slots = cfg.slots
         self.model = cfg.plant
-        self.leader_model: RobotModel = cfg.leader_robot
-        self.follower_model: RobotModel = cfg.follower_robot
+        self.leader_model: RobotModel = cfg.leader_model
+        self.follower_model: RobotModel = cfg.follower_model
         B, n = self.B, self.n
         self.k = np.zeros(B, dtype=np.int64)  # steps since reset; t = k * step_dt exactly
         self.t: np.ndarray = np.zeros(B)
@@ -237,10 +237,12 @@ class FormationEngine:
 
     # -- one env step ----------------------------------------------------------------------
     def set_torque_offset(self, offset: np.ndarray | None) -> None:
-        """Hold ``offset`` (B, 2) N on the leader's torque from the next step on (``None``:
-        none). It is added to the torque command of a torque robot, or inside the inner loop
-        of a velocity-tracked one, before the actuator limit; a new episode resets a row's
-        offset to zero. A robot model without a torque input refuses it."""
+        """Hold ``offset`` (B, 2) N on the leader's torque from the next step on.
+
+        ``None`` means none. It is added to the torque command of a torque robot, or inside the
+        inner loop of a velocity-tracked one, before the actuator limit; a new episode resets a
+        row's offset to zero. A robot model without a torque input refuses it.
+        """
         if offset is None:
             self.leader_torque_offset = None
             return

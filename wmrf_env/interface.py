@@ -1,5 +1,7 @@
-"""What the envs, the controllers and the policies share: agent names, the layout of the
-global state, observation labels and the action scaling.
+"""What the envs, the controllers and the policies share.
+
+That is: agent names, the layout of the global state, observation labels and the action
+scaling.
 
 Controllers and wrappers import these names from here, never from the env classes.
 
@@ -116,16 +118,18 @@ def action_scale(cfg: FormationConfig, role: Role) -> ActionScale:
 
 def torque_mask(cfg: FormationConfig) -> np.ndarray:
     """(1 + n,) bool: which robots (leader first) take torque commands."""
-    lead = cfg.leader_robot.command == "torque"
-    fol = cfg.follower_robot.command == "torque"
+    lead = cfg.leader_model.command == "torque"
+    fol = cfg.follower_model.command == "torque"
     return np.array([lead] + [fol] * cfg.n_followers)
 
 
 def agent_actions(
     lscale: ActionScale, fscale: ActionScale, out: np.ndarray, unbatched: bool = False
 ) -> dict[str, np.ndarray]:
-    """Physical commands ``(B, 1 + n, 2)`` as normalised actions per agent; ``unbatched``
-    drops the batch axis of B = 1."""
+    """Physical commands ``(B, 1 + n, 2)`` as normalised actions per agent.
+
+    ``unbatched`` drops the batch axis of B = 1.
+    """
     acts = {LEADER: lscale.to_normalized(out[:, 0])}
     for i in range(out.shape[1] - 1):
         acts[follower_name(i)] = fscale.to_normalized(out[:, 1 + i])
@@ -135,9 +139,12 @@ def agent_actions(
 
 
 class FormationPolicyBase:
-    """What every controller that acts for all agents of a formation env shares: agent names,
-    which robots take torques, the action scales and the state layout, from the env config;
-    :meth:`__call__` turns :meth:`physical` commands into normalised actions per agent."""
+    """What every controller that acts for all agents of a formation env shares.
+
+    That is, from the env config: agent names, which robots take torques, the action scales
+    and the state layout; :meth:`__call__` turns :meth:`physical` commands into normalised
+    actions per agent.
+    """
 
     def _bind(self, cfg: FormationConfig, batch: int) -> None:
         self.cfg = cfg
@@ -170,8 +177,10 @@ class FormationPolicyBase:
 def residual_action(
     reference: np.ndarray, residual: np.ndarray, alpha
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The residual-RL combination: ``(clip(reference + alpha * residual, -1, 1), unclipped)``
-    on normalised actions; ``alpha`` broadcasts (a float, or one per agent and channel)."""
+    """The residual-RL combination: ``(clip(reference + alpha * residual, -1, 1), unclipped)``.
+
+    It acts on normalised actions; ``alpha`` broadcasts (a float, or one per agent and channel).
+    """
     raw = reference + alpha * residual
     return np.clip(raw, -1.0, 1.0), raw
 

@@ -12,8 +12,10 @@ from wmrf_env._validation import check_positive
 
 
 class PlantParams(Protocol):
-    """What the physics reads of a plant: :class:`RobotParams`, or per-robot arrays of the same
-    (:class:`wmrf_env.robots.base.PlantArrays`)."""
+    """What the physics reads of a plant: :class:`RobotParams`, or per-robot arrays of the same.
+
+    The per-robot arrays are :class:`wmrf_env.robots.base.PlantArrays`.
+    """
 
     @property
     def inertia_diag(self) -> np.ndarray: ...

@@ -1,5 +1,7 @@
-"""A small numpy rasteriser for ``render_mode="rgb_array"`` (no dependency), and a matplotlib
-window for ``"human"`` (the ``plot`` extra)."""
+"""A small numpy rasteriser for ``render_mode="rgb_array"``, a matplotlib window for ``"human"``.
+
+The rasteriser has no dependency; the window needs the ``plot`` extra.
+"""
 
 from __future__ import annotations
 

@@ -90,7 +90,8 @@ class _ResidualCore:
         if a.size != self.R:
             raise ValueError(f"alpha must have 1 or {self.R} entries, got {a.size}")
         self.alpha = a
-        modes = [cfg.leader_action] + [cfg.follower_action] * cfg.n_followers
+        # what each robot's model takes as its command: "velocity" or "torque"
+        modes = [cfg.leader_model.command] + [cfg.follower_model.command] * cfg.n_followers
         if residual.level == "velocity" and any(m != "velocity" for m in modes):
             raise ValueError("level='velocity' needs every robot in velocity mode")
         if residual.level == "torque":
@@ -195,8 +196,11 @@ class ResidualEnv(gym.Wrapper):
 
 
 class ResidualParallelEnv(BaseParallelWrapper):
-    """Residual wrapper for the PettingZoo ``FormationParallelEnv``: each agent's action is
-    its residual. The executed actions go through every wrapper below this one."""
+    """Residual wrapper for the PettingZoo ``FormationParallelEnv``.
+
+    Each agent's action is its residual. The executed actions go through every wrapper below
+    this one.
+    """
 
     def __init__(self, env, residual: ResidualConfig | None = None) -> None:
         super().__init__(env)

@@ -58,8 +58,11 @@ class _Plumbing(VecEnv):
 
 
 class _SameStepSB3(_Plumbing):
-    """SB3 ``VecEnv`` over a batched source with same-step autoreset (``reset(seed)`` and
-    ``step(actions)`` returning Gymnasium vector tuples with ``final_obs``)."""
+    """SB3 ``VecEnv`` over a batched source with same-step autoreset.
+
+    The source has ``reset(seed)`` and ``step(actions)`` returning Gymnasium vector tuples with
+    ``final_obs``.
+    """
 
     def _init_source(self, source, observation_space, action_space) -> None:
         self._source = source
@@ -151,8 +154,10 @@ class SharedFollowerVecEnv(_Plumbing):
         self._ref: np.ndarray | None = None
 
     def reset_to(self, seeds) -> np.ndarray:
-        """Reset formation ``i`` with ``seeds[i]`` (``num_envs`` ints, e.g. validation seeds);
-        returns the followers' observations as :meth:`reset` does."""
+        """Reset formation ``i`` with ``seeds[i]`` (``num_envs`` ints, e.g. validation seeds).
+
+        Returns the followers' observations as :meth:`reset` does.
+        """
         self._seed = [int(s) for s in seeds]
         return self.reset()
 
@@ -216,8 +221,10 @@ class SharedFollowerVecEnv(_Plumbing):
 
 
 class ResidualSB3VecEnv(_SameStepSB3):
-    """A :class:`~wmrf_env.residual.ResidualVectorEnv` as an SB3 ``VecEnv``: the agent's
-    actions are residuals on top of the batched reference policy."""
+    """A :class:`~wmrf_env.residual.ResidualVectorEnv` as an SB3 ``VecEnv``.
+
+    The agent's actions are residuals on top of the batched reference policy.
+    """
 
     def __init__(self, residual_venv) -> None:
         self.rvenv = residual_venv

@@ -12,10 +12,13 @@ import numpy as np
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, bound: float) -> float | None:
-    """The first sample time ``t_k`` from which ``|err| <= bound`` holds (every component of
-    ``err`` (K,) or (K, m)) to the end of the record; ``None`` if the last sample is out.
+    """The first sample time ``t_k`` from which ``|err| <= bound`` holds to the end of the record.
 
-    ``wmrf paper`` reports the ``None``; ``wmrf bench`` counts it as the episode length."""
+    The bound holds on every component of ``err`` (K,) or (K, m); ``None`` if the last sample is
+    out.
+
+    ``wmrf paper`` reports the ``None``; ``wmrf bench`` counts it as the episode length.
+    """
     e = np.abs(np.asarray(err, dtype=float))
     bad = e > bound if e.ndim == 1 else np.any(e > bound, axis=-1)
     if not bad.any():

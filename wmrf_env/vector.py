@@ -32,7 +32,7 @@ from gymnasium.vector.utils import batch_space
 
 from wmrf_env.config import FormationConfig
 from wmrf_env.envs.core import FOLLOWER_OBS, LEADER_OBS, OBS_LIMIT, FormationTask
-from wmrf_env.envs.formation_env import _resolve_config
+from wmrf_env.envs.formation_env import LeaderTrackingEnv, _resolve_config
 
 VIEWS = ("leader", "formation")
 AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
@@ -77,8 +77,7 @@ class FormationVectorEnv(VectorEnv):
         if render_mode is not None:
             raise ValueError("FormationVectorEnv does not render; use a single env to render")
         if view == "leader" and config is None:
-            overrides.setdefault("leader_action", "torque")
-            overrides.setdefault("n_followers", 0)
+            overrides = {**LeaderTrackingEnv.DEFAULTS, **overrides}
         self.config = cfg = _resolve_config(config, preset, overrides)
         if view == "leader" and cfg.n_followers != 0:
             raise ValueError(f"n_followers must be 0 for view='leader', got {cfg.n_followers}")
@@ -146,9 +145,11 @@ class FormationVectorEnv(VectorEnv):
         return self._obs(), self._infos()
 
     def set_leader_torque_offset(self, offset) -> None:
-        """Hold ``offset`` ((B, 2) N, or None) on every leader's torque from the next step on;
-        see :meth:`wmrf_env.engine.FormationEngine.set_torque_offset`. A reset row's offset
-        returns to zero."""
+        """Hold ``offset`` ((B, 2) N, or None) on every leader's torque from the next step on.
+
+        See :meth:`wmrf_env.engine.FormationEngine.set_torque_offset`. A reset row's offset
+        returns to zero.
+        """
         self.task.engine.set_torque_offset(offset)
 
     def step(self, actions):

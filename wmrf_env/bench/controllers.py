@@ -192,18 +192,18 @@ def _check_training_env(text: str, cfg: dict) -> None:
     from training.config import TrainConfig
     from wmrf_env._validation import from_mapping
     from wmrf_env.bench.suites import COMMON
+    from wmrf_env.config import make_config
 
     try:
         env = from_mapping(TrainConfig, cfg, where="training config").env_config()
     except (TypeError, ValueError) as e:
         raise ValueError(f"controller {text!r}: invalid training config: {e}") from None
-    if env.leader_action != COMMON["leader_action"] or not np.isclose(
-        env.resolved_step_dt, COMMON["step_dt"]
-    ):
+    want = make_config(**COMMON).robot_kind("leader")
+    if env.robot_kind("leader") != want or not np.isclose(env.resolved_step_dt, COMMON["step_dt"]):
         raise ValueError(
-            f"controller {text!r} was trained with leader_action={env.leader_action!r}, "
-            f"step_dt={env.resolved_step_dt}; the suites run leader_action="
-            f"{COMMON['leader_action']!r}, step_dt={COMMON['step_dt']}"
+            f"controller {text!r} was trained with a {env.robot_kind('leader')!r} leader, "
+            f"step_dt={env.resolved_step_dt}; the suites run a {want!r} leader, "
+            f"step_dt={COMMON['step_dt']}"
         )
 
 

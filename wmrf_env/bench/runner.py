@@ -64,13 +64,13 @@ def make_cell(suite, scenario: Scenario, spec: ControllerSpec, seeds, seconds) -
 
 
 class Measurement:
-    """What the controllers read: the true state plus sensor noise; the followers' copy of
-    the leader ``comm_delay`` old.
+    """What the controllers read: the true state plus sensor noise, and a delayed leader.
 
     Noise (std ``state_noise`` on ``[x, y]``, ``theta`` and ``[v, w]`` of every robot) is
     drawn from one Generator per episode, seeded from the episode seed, so a cell is
-    reproducible. The delayed leader is the measured leader state ``D = comm_delay / step_dt``
-    steps earlier (the first measurement until ``D`` steps have passed).
+    reproducible. The delayed leader, the followers' copy of the leader ``comm_delay`` old, is
+    the measured leader state ``D = comm_delay / step_dt`` steps earlier (the first measurement
+    until ``D`` steps have passed).
     """
 
     def __init__(self, scenario: Scenario, cfg, seeds) -> None:

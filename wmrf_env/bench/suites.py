@@ -214,11 +214,27 @@ FROZEN: dict[str, str] = {
 }
 
 
+#: FormationConfig fields added after standard-v1 was frozen, with their defaults: left out of
+#: a scenario's canonical form while at the default, so that old suites keep their hash.
+ADDED_FIELDS: dict[str, Any] = {"leader_robot": None, "follower_robot": None}
+
+
+def _canonical_config(cfg) -> dict:
+    d = asdict(cfg)
+    for k, default in ADDED_FIELDS.items():
+        if d.get(k, default) == default:
+            d.pop(k, None)
+    return d
+
+
 def canonical_json(suite: Suite) -> str:
-    """The suite's definition plus every scenario's resolved env configuration (so a change
-    of a package default that alters a scenario also breaks the freeze)."""
+    """The suite's definition plus every scenario's resolved env configuration.
+
+    With the resolved configurations, a change of a package default that alters a scenario
+    also breaks the freeze.
+    """
     data = asdict(suite)
-    data["resolved"] = {s.name: asdict(s.env_config()) for s in suite.scenarios}
+    data["resolved"] = {s.name: _canonical_config(s.env_config()) for s in suite.scenarios}
     return json.dumps(data, sort_keys=True, separators=(",", ":"), default=repr)
 
 

@@ -64,8 +64,10 @@ class FormationTask:
         self.clipped[sel] = False
 
     def step(self, actions: np.ndarray):
-        """``actions`` (B, 1+n, 2) normalised; returns ``(rewards (B, 1+n), terminated (B,),
-        truncated (B,), reasons list[str])``."""
+        """Step with the normalised ``actions`` (B, 1+n, 2).
+
+        Returns ``(rewards (B, 1+n), terminated (B,), truncated (B,), reasons list[str])``.
+        """
         a = np.clip(actions, -1.0, 1.0)
         self.clipped = np.any(a != actions, axis=-1)
         lcmd = self.lscale.to_physical(a[:, 0])
@@ -101,8 +103,11 @@ class FormationTask:
 
     # -- observations, state, rewards ------------------------------------------------------
     def rewards(self, e: np.ndarray, fe: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """``r_leader = -dt (e_x^2 + e_y^2 + w_th e_th^2 + w_u |a|^2)``;
-        ``r_follower = -dt (e_rho^2 + w_th (e_psi^2 + e_beta^2) + w_u |a|^2)``."""
+        """The rewards of the leader and the followers.
+
+        ``r_leader = -dt (e_x^2 + e_y^2 + w_th e_th^2 + w_u |a|^2)``;
+        ``r_follower = -dt (e_rho^2 + w_th (e_psi^2 + e_beta^2) + w_u |a|^2)``.
+        """
         cfg, dt = self.cfg, self.engine.dt
         wt, wu = cfg.reward_theta_weight, cfg.reward_effort_weight
         effort = np.sum(a**2, axis=-1)
@@ -148,8 +153,11 @@ class FormationTask:
         return lo, fo
 
     def state(self) -> np.ndarray:
-        """Global state (B, 6 + 6n + 6) float32: leader state, follower states, reference pose
-        and velocity at t, and t."""
+        """Global state (B, 6 + 6n + 6) float32.
+
+        It holds the leader state, the follower states, the reference pose and velocity at t,
+        and t.
+        """
         eng = self.engine
         ref = eng.reference()
         parts = [eng.leader, eng.followers.reshape(self.B, -1), ref.pose, ref.vel, eng.t[:, None]]

@@ -38,8 +38,11 @@ def _resolve_config(config: FormationConfig | None, preset: str | None, override
 
 
 def with_max_cycles(cfg: FormationConfig, max_cycles: int | None) -> FormationConfig:
-    """PettingZoo's ``max_cycles``: the episode length in steps, an alias of
-    ``episode_seconds = max_cycles * step_dt`` (so the time limit stays one config field)."""
+    """PettingZoo's ``max_cycles``: the episode length in steps.
+
+    It is an alias of ``episode_seconds = max_cycles * step_dt`` (so the time limit stays one
+    config field).
+    """
     if max_cycles is None:
         return cfg
     if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)):
@@ -263,9 +266,12 @@ class FormationParallelEnv(ParallelEnv):
         return self._obs(), self.task.infos()[0]
 
     def set_leader_torque_offset(self, offset) -> None:
-        """Hold ``offset`` ([u1, u2] in N, or None for none) on the leader's torque from the
-        next step on; see :meth:`wmrf_env.engine.FormationEngine.set_torque_offset`. The
-        torque-level residual wrappers drive it; a new episode resets it to zero."""
+        """Hold ``offset`` ([u1, u2] in N, or None for none) on the leader's torque.
+
+        It holds from the next step on; see
+        :meth:`wmrf_env.engine.FormationEngine.set_torque_offset`. The torque-level residual
+        wrappers drive it; a new episode resets it to zero.
+        """
         self.task.engine.set_torque_offset(offset)
 
     def step(self, actions: dict[str, Any]):

@@ -98,6 +98,7 @@ class RobotModel(abc.ABC):
     name: ClassVar[str]
     command: ClassVar[Command]  # what its physical command is: [v, w] or [u1, u2]
     force_input: ClassVar[bool]  # has a torque input (so friction can act on it)
+    inner_loop: ClassVar[bool]  # runs an inner loop at the config's inner_dt
 
     def __init__(self, settings: RobotSettings) -> None:
         self.settings = settings
@@ -123,5 +124,8 @@ class RobotModel(abc.ABC):
     def step(
         self, robot: np.ndarray, aux: tuple, command: np.ndarray, ctx: StepContext
     ) -> RobotStep:
-        """Advance by ``ctx.dt`` with ``command`` held. ``ctx.torque_offset`` (N, same shape as
-        the command) is added to the torque of a model with a torque input; others refuse it."""
+        """Advance by ``ctx.dt`` with ``command`` held.
+
+        ``ctx.torque_offset`` (N, same shape as the command) is added to the torque of a model
+        with a torque input; others refuse it.
+        """

@@ -17,6 +17,7 @@ class KinematicRobot(RobotModel):
 
     name = "kinematic"
     command = "velocity"
+    inner_loop = False
     force_input = False
 
     @property

@@ -20,7 +20,8 @@ def hold_torque(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Torque held over ``dt``; the disturbance is sampled at each substep start.
 
-    Returns the new state and the mean disturbance over the substeps."""
+    Returns the new state and the mean disturbance over the substeps.
+    """
     h = dt / substeps
     Fsum = np.zeros_like(u)
     for j in range(substeps):
@@ -35,6 +36,7 @@ class TorqueRobot(RobotModel):
 
     name = "torque"
     command = "torque"
+    inner_loop = False
     force_input = True
 
     @property

@@ -36,11 +36,15 @@ class TrackerState(NamedTuple):
 
 
 class VelocityTrackedRobot(RobotModel):
-    """``[v, omega]`` commands tracked by the ATSMC; the controller's model of ``D`` is the
-    nominal plant. The actuator limit is the loop's ``u_max`` (none by default)."""
+    """``[v, omega]`` commands tracked by the ATSMC.
+
+    The controller's model of ``D`` is the nominal plant. The actuator limit is the loop's
+    ``u_max`` (none by default).
+    """
 
     name = "velocity_tracked"
     command = "velocity"
+    inner_loop = True
     force_input = True
 
     def __init__(self, settings: RobotSettings) -> None:
