@@ -7,8 +7,9 @@ all QPs in one set of numpy arrays; the QPs are then solved by a backend, ``solv
 (one OSQP instance per QP, warm-started; the paper's choice and the default of the paper
 scenario) or ``solver="daqp"`` (dense dual active set, exact).
 
-Prediction model (PAPER_NOTES items 1-3). The error dynamics are linearised and discretised
-(forward Euler by default: ``A_T = I + T A``, ``B_T = T B``, ``w_T = T f0``)::
+Prediction model (corrections C1-C3, docs/paper-reproduction.md). The error dynamics are
+linearised and discretised (forward Euler by default: ``A_T = I + T A``, ``B_T = T B``,
+``w_T = T f0``)::
 
     x~(k+1) = A_T x~(k) + B_T u~(k) + w_T
 
@@ -18,7 +19,7 @@ with ``u~`` the input deviation from the linearisation input. The augmented stat
     xbar(k+1) = Abar xbar(k) + Bbar du(k) + wbar,  Abar = [[A_T, B_T], [0, I2]],
     Bbar = [B_T; I2],  wbar = [w_T; 0],  y = Cbar xbar,  Cbar = [I3, 0].
 
-Stacking ``j = 1..Np`` with ``du(k+i) = 0`` for ``i >= Nc`` (PAPER_NOTES: Delta u = 0 after Nc)::
+Stacking ``j = 1..Np`` with ``du(k+i) = 0`` for ``i >= Nc`` (Delta u = 0 after Nc)::
 
     Y = Lam xbar(k) + Psi dU + Gam,
     Lam[j]     = Cbar Abar^j                          (3 Np x 5),
@@ -26,7 +27,7 @@ Stacking ``j = 1..Np`` with ``du(k+i) = 0`` for ``i >= Nc`` (PAPER_NOTES: Delta 
     Gam[j]     = sum_{i<j} Cbar Abar^i wbar           (3 Np),
 
 and the inputs ``u~(k+i) = Ibar dU + 1_Nc (x) u~(k-1)`` with ``Ibar`` the block lower-triangular
-matrix of 2x2 identities. Cost (16) as corrected in PAPER_NOTES item 1/2::
+matrix of 2x2 identities. Cost (16) as corrected (C1, C2 of docs/paper-reproduction.md)::
 
     J = ||Y - Y_ref||^2_Qbar + ||dU||^2_Rbar + xi eps^2
       = 1/2 dU' H dU + g' dU + const,   H = 2 (Psi' Qbar Psi + Rbar),
@@ -101,7 +102,7 @@ DAQP_STATUS = {1: 1, 2: 2, -1: 3, -2: 11, -3: 5, -4: 7, -5: 9, -6: 11}
 
 @dataclass(frozen=True)
 class MPCConfig:
-    """MPC settings; defaults are the paper's Section 4 and PAPER_NOTES' constraint bounds."""
+    """MPC settings: the paper's Section 4 and the bounds of docs/paper-reproduction.md."""
 
     T: float = 0.1  # s, sampling period
     Nc: int = 10  # control horizon
@@ -178,7 +179,7 @@ class MPCConfig:
 
 
 def discretise(A: np.ndarray, B: np.ndarray, w: np.ndarray, T: float, method: str):
-    """Continuous ``x' = A x + B u + w`` -> ``(A_T, B_T, w_T)`` (PAPER_NOTES item 3)."""
+    """Continuous ``x' = A x + B u + w`` -> ``(A_T, B_T, w_T)`` (correction C3)."""
     if method == "euler":
         return np.eye(A.shape[0]) + T * A, T * B, T * w
     n, m = B.shape

@@ -119,7 +119,7 @@ class Variant:
 
 
 VARIANTS = (
-    Variant("paper", "Section 4 as printed (PAPER_NOTES conventions)", {}),
+    Variant("paper", "Section 4 as printed (the conventions of docs/paper-reproduction.md)", {}),
     Variant(
         "boundary_layer",
         "sgn(s) replaced by sat(s/phi), phi = 0.05",
@@ -260,9 +260,10 @@ def claims_markdown(metrics: dict[str, dict[str, dict]], variant_descriptions: d
     lines = [
         "# Paper claims vs measured (wmrf paper)",
         "",
-        "Section 4 scenario under the conventions of PAPER_NOTES.md; metric definitions in",
-        "docs/paper-reproduction.md. A claim 'holds' when the measured value meets the paper's",
-        "number (qualitative claims: the criterion is given in the definitions).",
+        "Section 4 scenario under the conventions of docs/paper-reproduction.md, which also",
+        "defines the metrics and explains why measured values differ from the paper's. A claim",
+        "'holds' when the measured value meets the paper's number (qualitative claims: the",
+        "criterion is given in the definitions).",
         "",
     ]
     for variant in metrics:

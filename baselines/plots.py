@@ -115,10 +115,14 @@ def fig_leader_velocity(res: SimResult, path: Path) -> str:
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.0), sharex=True)
     vel = res.inner["vel"]
-    for j, (ax, lab) in enumerate(zip(axes, ("v (m/s)", r"$\omega$ (rad/s)"))):
-        ax.plot(res.t, res.ref_vel[:, j], "k--", lw=1, label="reference $v^r$")
-        ax.step(res.t, res.vd[:, j], where="post", lw=1.2, label="MPC command $v^d$")
-        ax.plot(res.t_inner, vel[:, j], lw=0.9, label="leader (ATSMC)")
+    channels = (("v (m/s)", "v"), (r"$\omega$ (rad/s)", r"\omega"))
+    for j, (ax, (lab, sym)) in enumerate(zip(axes, channels)):
+        # the leader first, so that the command and the reference stay visible on top of it
+        ax.plot(res.t_inner, vel[:, j], lw=2.0, alpha=0.45, color="C0", label="leader (ATSMC)")
+        ax.step(
+            res.t, res.vd[:, j], where="post", lw=1.0, color="C1", label=f"MPC command ${sym}^d$"
+        )
+        ax.plot(res.t, res.ref_vel[:, j], "k--", lw=1.0, label=f"reference ${sym}^r$")
         ax.set_ylabel(lab)
     return _finish_panels(fig, axes, "Leader velocity tracking (cf. Fig. 9)", path)
 

@@ -1,7 +1,7 @@
 """Closed-loop simulation of a leader and N followers under the composite reference controller.
 
 The paper's Section 4 scenario is :func:`paper_scenario`; every reading of the paper that
-PAPER_NOTES fixes is a field of :class:`ScenarioConfig`.
+the reproduction fixes (docs/paper-reproduction.md) is a field of :class:`ScenarioConfig`.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ PAPER_FOLLOWER_U_REF = ((1.8, 0.2), (2.2, 0.2))
 
 @dataclass(frozen=True)
 class ScenarioConfig:
-    """A closed-loop scenario. Defaults are the paper's Section 4 with PAPER_NOTES' conventions."""
+    """A closed-loop scenario: by default the paper's Section 4 (docs/paper-reproduction.md)."""
 
     duration: float = 40.0  # s
     # the circle's start (10, 0, 0) plus the paper's initial error
@@ -109,7 +109,7 @@ class SimResult:
 
     @property
     def leader_error(self) -> np.ndarray:
-        """``q_l - q_r`` in the world frame, theta wrapped (PAPER_NOTES)."""
+        """``q_l - q_r`` in the world frame, theta wrapped (as the paper reports it)."""
         e = self.leader[:, :3] - self.ref_pose
         e[:, 2] = wrap_angle(e[:, 2])
         return e

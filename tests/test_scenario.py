@@ -66,7 +66,9 @@ def test_leader_model_with_d_removes_steady_offset():
     late = base.t >= 8.0
     off_base = np.hypot(*base.leader_error[late, :2].T).max()
     off_d = np.hypot(*with_d.leader_error[late, :2].T).max()
-    assert off_base > 0.01  # the ~0.02 m offset of the point-mass model (PAPER_NOTES)
+    assert (
+        off_base > 0.01
+    )  # the ~0.02 m offset of the point-mass model (docs/paper-reproduction.md)
     assert off_d < 0.3 * off_base
 
 
@@ -159,3 +161,17 @@ def test_cli_paper_writes_figures(tmp_path):
     pngs = sorted(p.name for p in tmp_path.glob("*.png"))
     assert len(pngs) == 10
     assert all((tmp_path / p).stat().st_size > 10_000 for p in pngs)
+
+
+def test_cli_version_and_package_metadata(capsys):
+    import importlib.metadata
+
+    import wmrf_env
+    from wmrf_env.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"wmrf-env {wmrf_env.__version__}"
+    # one version: pyproject takes it from the package
+    assert importlib.metadata.version("wmrf-env") == wmrf_env.__version__

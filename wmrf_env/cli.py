@@ -57,7 +57,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t_start
     descr = {v: by_name[v].description for v in variants}
     payload = {
-        "scenario": "paper Section 4 (PAPER_NOTES conventions)",
+        "scenario": "paper Section 4 (conventions of docs/paper-reproduction.md)",
         "wall_time_s": wall,
         "variants": descr,
         "metrics": metrics,
@@ -187,7 +187,10 @@ HELP = {
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from wmrf_env import __version__
+
     p = argparse.ArgumentParser(prog="wmrf", description="wmrf-env command line")
+    p.add_argument("--version", action="version", version=f"wmrf-env {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     pp = sub.add_parser("paper", help="reproduce the paper's Section 4 (figures, metrics, claims)")
     pp.add_argument("--out", default="results/paper", help="output folder (default results/paper)")

@@ -51,7 +51,7 @@ class PaperDisturbance(Disturbance):
     """Eq. (33): ``0.2 + 0.2 sin(2t) + 20 exp(-(t - t_c)^2 / (2 h^2))`` per channel.
 
     The Gaussian bump hits the longitudinal channel at 12 s and the steering channel at 22 s;
-    ``h`` is a time in seconds (PAPER_NOTES item 5).
+    ``h`` is a time in seconds (correction C5 of docs/paper-reproduction.md).
     """
 
     h: float = 0.5  # s

@@ -12,7 +12,7 @@ import numpy as np
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles to (-pi, pi] (PAPER_NOTES item 4)."""
+    """Wrap angles to (-pi, pi] (correction C4 of docs/paper-reproduction.md)."""
     a = np.asarray(a, dtype=float)
     return np.pi - np.remainder(np.pi - a, 2.0 * np.pi)  # remainder in [0, 2 pi)
 

@@ -70,7 +70,7 @@ def wheel_torques_to_inputs(tau_right, tau_left, params: RobotParams) -> np.ndar
     """Wheel torques (N m) -> generalised inputs ``u = [u1, u2]`` of eq. (22), in N.
 
     The paper prints ``u2 = (tau_l - tau_r)/r``, which turns the robot clockwise for an
-    anticlockwise-positive heading (PAPER_NOTES item 6). We define
+    anticlockwise-positive heading (correction C6 of docs/paper-reproduction.md). We define
     ``u2 = (tau_r - tau_l)/r`` so that a stronger right wheel (positive ``u2``) turns the robot
     anticlockwise. ``u1 = (tau_r + tau_l)/r``.
     """

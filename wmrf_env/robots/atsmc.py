@@ -109,7 +109,7 @@ class ATSMC:
         self._DN = self.D * self.N
 
     def initial_state(self, batch_shape: tuple[int, ...] = ()) -> ATSMCState:
-        """``E(0) = 0`` and ``F_hat(0) = 0`` (PAPER_NOTES)."""
+        """``E(0) = 0`` and ``F_hat(0) = 0`` (the paper scenario's convention)."""
         return ATSMCState(np.zeros(batch_shape + (2,)), np.zeros(batch_shape + (2,)))
 
     def switching(self, s: np.ndarray) -> np.ndarray:
