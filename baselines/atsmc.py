@@ -1,6 +1,6 @@
 """Deprecated location of the ATSMC: it lives on the robot-model floor now.
 
-``from wmrf_env.robots.atsmc import ATSMC`` keeps working with a ``DeprecationWarning``; import from
+``from baselines.atsmc import ATSMC`` keeps working with a ``DeprecationWarning``; import from
 :mod:`wmrf_env.robots.atsmc` instead.
 """
 

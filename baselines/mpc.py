@@ -57,6 +57,7 @@ from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Literal, NamedTuple, get_args
 
+import daqp
 import numpy as np
 import osqp
 import scipy.linalg
@@ -541,11 +542,6 @@ class DAQPBackend(QPBackend):
     """
 
     def __init__(self, A: ConstraintMatrix, Q: int, cfg: MPCConfig) -> None:
-        try:
-            import daqp
-        except ImportError as exc:  # pragma: no cover - daqp is a core dependency
-            raise ImportError("solver='daqp' needs the daqp package: pip install daqp") from exc
-        self.daqp = daqp
         self.max_iter = cfg.max_iter
         self.nvar = A.nvar
         n_rows, soft = A.n_rows, A.soft
@@ -563,7 +559,7 @@ class DAQPBackend(QPBackend):
         bl_all = np.ascontiguousarray(qp.l[rows][:, self.order])
         H_all = np.ascontiguousarray(qp.P[rows])
         q_all = np.ascontiguousarray(qp.q[rows])
-        solve, it = self.daqp.solve, self.max_iter
+        solve, it = daqp.solve, self.max_iter
         for r in range(len(rows)):
             t0 = time.perf_counter()
             try:

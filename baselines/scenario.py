@@ -23,7 +23,15 @@ from baselines.reference import (
 from wmrf_env._validation import check_int, check_positive
 from wmrf_env.config import PAPER_FORMATION, PAPER_INITIAL, PAPER_LEADER_OFFSET
 from wmrf_env.disturbances import Disturbance, PaperDisturbance
-from wmrf_env.dynamics import check_method, initial_robot_state, step_kinematics
+from wmrf_env.dynamics import (
+    POSE,
+    VEL,
+    Method,
+    Z,
+    check_method,
+    initial_robot_state,
+    step_kinematics,
+)
 from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation, wrap_angle
 from wmrf_env.params import RobotParams
 from wmrf_env.robots.atsmc import ATSMCConfig
@@ -54,7 +62,7 @@ class ScenarioConfig:
     atsmc: ATSMCConfig = field(default_factory=ATSMCConfig)
     trajectory: Trajectory = field(default_factory=Circle)
     disturbance: Disturbance = field(default_factory=PaperDisturbance)
-    integrator: str = "rk4"  # leader plant, one step per inner dt
+    integrator: Method = "rk4"  # leader plant, one step per inner dt
     follower_substeps: int = 10  # RK4 substeps of the velocity-level followers per period
 
     def __post_init__(self) -> None:
@@ -110,7 +118,7 @@ class SimResult:
     @property
     def leader_error(self) -> np.ndarray:
         """``q_l - q_r`` in the world frame, theta wrapped (as the paper reports it)."""
-        e = self.leader[:, :3] - self.ref_pose
+        e = self.leader[:, POSE] - self.ref_pose
         e[:, 2] = wrap_angle(e[:, 2])
         return e
 
@@ -146,7 +154,7 @@ def simulate(cfg: ScenarioConfig, *, progress=None) -> SimResult:
     lp0 = np.asarray(cfg.leader_pose, dtype=float)
     robot = initial_robot_state(lp0)
     fposes = initial_follower_poses(cfg)
-    loop = LeaderLoopState(robot, ctrl.atsmc.initial_state(), robot[[3, 2]].copy(), np.zeros(2))
+    loop = LeaderLoopState(robot, ctrl.atsmc.initial_state(), robot[Z].copy(), np.zeros(2))
 
     t = np.arange(K + 1) * T
     leader = np.empty((K + 1, 6))
@@ -161,7 +169,7 @@ def simulate(cfg: ScenarioConfig, *, progress=None) -> SimResult:
         leader[k] = loop.robot
         followers[k] = fposes
         rk = type(ref)(ref.pose[k], ref.vel[k], ref.acc[k])
-        vd, cmds = ctrl.plan(loop.robot[:3], loop.robot[4:6], fposes, rk)
+        vd, cmds = ctrl.plan(loop.robot[POSE], loop.robot[VEL], fposes, rk)
         vd_log[k] = vd
         fcmd[k] = cmds
         loop = leader_period(
@@ -183,7 +191,7 @@ def simulate(cfg: ScenarioConfig, *, progress=None) -> SimResult:
     followers[K] = fposes
     vd_log[K] = vd_log[K - 1]
     fcmd[K] = fcmd[K - 1]
-    formation = poses_to_formation(leader[:, None, :3], followers, d_plant)
+    formation = poses_to_formation(leader[:, None, POSE], followers, d_plant)
     return SimResult(
         config=cfg,
         t=t,

@@ -39,6 +39,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "wmrf_env.render",
             "wmrf_env.vector",
             "wmrf_env.formation_v0",
+            "wmrf_env.formation_v1",
             "wmrf_env.__init__",
         ),
     ),
@@ -68,25 +69,43 @@ def layer_of(mod: str) -> int:
     return best[1]
 
 
-def internal_imports(path: Path) -> set[str]:
-    """Project modules imported anywhere in ``path`` (top level or inside functions)."""
+def _is_type_checking(test: ast.expr) -> bool:
+    """``if TYPE_CHECKING:`` or ``if typing.TYPE_CHECKING:`` (and nothing else)."""
+    if isinstance(test, ast.Name):
+        return test.id == "TYPE_CHECKING"
+    return isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+
+
+def internal_imports(path: Path, module: str | None = None) -> set[str]:
+    """Project modules imported anywhere in ``path`` (top level or inside functions);
+    ``module`` is its dotted name (default: from its place in the repository)."""
     tree = ast.parse(path.read_text(), str(path))
     # imports for the type checker only (``if TYPE_CHECKING:``) do not run: not counted
     for node in ast.walk(tree):
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
             node.body = []
+    package = (module or module_name(path)).split(".")
+    package = package[:-1] if package[-1] != "__init__" else package[:-1]
     out: set[str] = set()
     for node in ast.walk(tree):
         names: list[str] = []
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolved against the module's package
+                base = package[: len(package) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
             # "from pkg import mod" may name a submodule: count the deepest module that exists
-            names = [node.module]
+            names = [mod]
             for a in node.names:
-                full = f"{node.module}.{a.name}"
+                full = f"{mod}.{a.name}"
                 if resolve(full) is not None:
                     names.append(full)
+        elif isinstance(node, ast.Call) and ast.unparse(node.func).endswith("import_module"):
+            if node.args and isinstance(node.args[0], ast.Constant):
+                names = [str(node.args[0].value)]
         for n in names:
             r = resolve(n)
             if r is not None:
@@ -178,6 +197,20 @@ def _without_package_inits(g: dict[str, set[str]]) -> dict[str, set[str]]:
 def test_no_import_circle():
     cycle = find_cycle(_without_package_inits(graph()))
     assert cycle is None, " -> ".join(cycle or [])
+
+
+def test_the_import_reader_sees_relative_runtime_and_dynamic_imports(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "from .bench import runner\n"
+        "if not TYPE_CHECKING:\n    import baselines.policy\n"
+        "if TYPE_CHECKING:\n    import training.train\n"
+        "import importlib\nimportlib.import_module('wmrf_env.cli')\n"
+    )
+    found = internal_imports(probe, module="wmrf_env.probe")
+    assert {"wmrf_env.bench.runner", "baselines.policy", "wmrf_env.cli"} <= found
+    assert "training.train" not in found  # for the type checker only
 
 
 def test_checker_finds_a_circle_and_an_upward_import():

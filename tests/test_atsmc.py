@@ -105,7 +105,8 @@ def test_extreme_errors_soak_stays_finite_and_bounded():
         ATSMCConfig(adaptation=False, dt=1e-2),
     ],
 )
-def test_scalar_fast_path_equals_batched_numpy_path(cfg):
+@pytest.mark.parametrize("limit", [None, np.array([12.0, 4.0])])
+def test_scalar_fast_path_equals_batched_numpy_path(cfg, limit):
     a = ATSMC(P.inertia_diag, cfg)
     rob = initial_robot_state(np.array([11.0, -1.0, 0.4]))
     rng = np.random.default_rng(0)
@@ -125,6 +126,7 @@ def test_scalar_fast_path_equals_batched_numpy_path(cfg):
                 P,
                 PaperDisturbance(),
                 torque_offset=offset,
+                actuator_limit=limit,
                 log=logs[i],
                 log_start=k * n,
                 scalar_fast_path=fast,
@@ -134,6 +136,8 @@ def test_scalar_fast_path_equals_batched_numpy_path(cfg):
     np.testing.assert_allclose(loops[0].ctrl.F_hat, loops[1].ctrl.F_hat, rtol=1e-12, atol=1e-12)
     for k in INNER_LOG_KEYS:
         np.testing.assert_allclose(logs[0][k], logs[1][k], rtol=1e-12, atol=1e-12, err_msg=k)
+    if limit is not None:  # the limit binds (the ATSMC asks for more) and holds on both paths
+        assert np.all(np.abs(logs[0]["u"]) <= limit) and np.any(np.abs(logs[0]["u_raw"]) > limit)
 
 
 def test_batched_inner_loop_equals_unbatched_runs():

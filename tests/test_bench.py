@@ -625,3 +625,12 @@ def test_a_model_trained_with_another_leader_is_refused(tmp_path):
     (run / "config.json").write_text(json.dumps(cfg))
     with pytest.raises(ValueError, match="'velocity_tracked' leader.*suites run a 'torque'"):
         bc.resolve_controller(str(run))
+
+
+def test_option_dataclasses_build_nested_mappings():
+    o = bc.ReferenceOptions(mpc={"Q": (10.0, 10.0, 1.0)}, follower_mpc={"Np": 20})
+    assert o.follower_mpc.Np == 20 and np.diag(o.mpc.Q).tolist() == [10.0, 10.0, 1.0]
+    with pytest.raises(TypeError, match="atsmc must be"):
+        bc.ReferenceOptions(atsmc=3)
+    with pytest.raises(ValueError, match="which must be one of"):
+        bc.ModelOptions("/nowhere", which="bogus")

@@ -21,7 +21,7 @@ from pettingzoo.test import (
 import wmrf_env  # noqa: F401  (registers the ids)
 from baselines.policy import ReferencePolicy, rollout
 from baselines.scenario import paper_scenario, simulate
-from wmrf_env import formation_v0
+from wmrf_env import formation_v0, formation_v1
 from wmrf_env.config import FormationConfig, make_config
 from wmrf_env.envs import FormationEnv, FormationParallelEnv, LeaderTrackingEnv
 
@@ -468,3 +468,74 @@ def test_render_human_with_matplotlib_backend(monkeypatch):
 def test_render_mode_validated():
     with pytest.raises(ValueError, match="render_mode"):
         formation_v0.parallel_env(render_mode="ascii")
+
+
+def test_max_cycles_and_episode_seconds_together_are_refused():
+    with pytest.raises(ValueError, match="max_cycles=5 or episode_seconds=3.0, not both"):
+        formation_v0.parallel_env(max_cycles=5, episode_seconds=3.0)
+
+
+def test_a_reset_reports_no_step_statistics_of_the_previous_episode():
+    env = gym.make("wmrf_env/LeaderTracking-v1")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.ones(2, np.float32))
+    _, info = env.reset(seed=1)
+    np.testing.assert_array_equal(info["applied_input"], [0.0, 0.0])
+    np.testing.assert_array_equal(info["disturbance"], [0.0, 0.0])
+
+
+def test_next_step_reset_row_steps_without_the_held_torque_offset():
+    from wmrf_env.vector import FormationVectorEnv
+
+    v = FormationVectorEnv(2, view="leader", episode_seconds=0.03)
+    v.reset(seed=0)
+    v.set_leader_torque_offset(np.array([[10.0, 0.0], [10.0, 0.0]]))
+    for _ in range(3):
+        _, _, _, trunc, _ = v.step(np.zeros((2, 2)))
+    assert trunc.all()
+    v.set_leader_torque_offset(np.array([[10.0, 0.0], [10.0, 0.0]]))
+    _, r, term, trunc, info = v.step(np.zeros((2, 2)))  # the reset step of both rows
+    np.testing.assert_array_equal(info["applied_input"], 0.0)
+
+
+def test_the_two_encodings_of_the_paper_initial_state_agree():
+    from wmrf_env.config import PAPER_FOLLOWER_OFFSET, PAPER_FORMATION, PAPER_INITIAL
+
+    slots = np.array(PAPER_FORMATION)
+    side = np.where(np.sin(slots[:, 1]) < 0, -1.0, 1.0)
+    drho, dpsi, dbeta = PAPER_FOLLOWER_OFFSET
+    derived = slots + np.stack([np.full(2, drho), side * dpsi, side * dbeta], -1)
+    np.testing.assert_allclose(derived, np.array(PAPER_INITIAL), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("env_id", [i for i in WMRF_IDS if i.endswith("-v1")])
+@pytest.mark.parametrize("mode", MODES, ids=lambda m: "-".join(m.values()) or "default")
+def test_v1_applied_torque_never_exceeds_u_max(env_id, mode):
+    kw = {**mode, "inner_dt": 1e-2}
+    if "LeaderTracking" in env_id:
+        kw = {k: v for k, v in kw.items() if not k.startswith("follower")}
+    env = gym.make(env_id, **kw, preset="realistic" if "Formation" in env_id else "random")
+    base = env.unwrapped
+    u_max = np.asarray(base.config.u_max)
+    env.reset(seed=0)
+    base.set_leader_torque_offset([1000.0, -1000.0])  # far beyond the limit
+    for k in range(30):
+        a = np.where(np.arange(env.action_space.shape[0]) % 2 == 0, 1.0, -1.0) * (-1) ** (k // 5)
+        _, _, term, trunc, info = env.step(a.astype(np.float32))
+        infos = info.values() if "leader_0" in info else [info]
+        for i in infos:
+            assert np.all(np.abs(i["applied_input"]) <= u_max + 1e-9), i["applied_input"]
+        if term or trunc:
+            break
+
+
+def test_v0_keeps_the_unlimited_velocity_tracked_torque():
+    kw = dict(leader_action="velocity", inner_dt=1e-2, n_followers=0, preset="random")
+    over = []
+    for env in (formation_v0.parallel_env(**kw), formation_v1.parallel_env(**kw)):
+        env.reset(seed=0)
+        env.set_leader_torque_offset([1000.0, 0.0])
+        _, _, _, _, infos = env.step({"leader_0": np.ones(2, np.float32)})
+        over.append(float(np.abs(infos["leader_0"]["applied_input"]).max()))
+    assert over[0] > 100.0 and over[1] <= 64.0

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -380,3 +381,41 @@ def test_torque_offset_is_a_held_input_not_a_step_keyword():
     vel.unwrapped.set_leader_torque_offset([5.0, -5.0])
     _, _, _, _, on = vel.step(np.zeros(2))  # inside the ATSMC loop, which reacts to it
     assert not np.allclose(on["applied_input"], off["applied_input"])
+
+
+def test_residual_env_passes_the_gymnasium_checker_and_pickles():
+    import pickle
+
+    from gymnasium.utils.env_checker import check_env
+
+    env = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v1"), ResidualConfig(alpha=0.2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # the checker's note that it checks a wrapped env (which is the point here)
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped")
+        check_env(env, skip_render_check=True)
+    env.reset(seed=0)
+    env.step(np.full(2, 0.1))
+    twin = pickle.loads(pickle.dumps(env))
+    a, b = env.step(np.full(2, 0.1)), twin.step(np.full(2, 0.1))
+    assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+
+
+def test_alpha_must_not_be_empty():
+    with pytest.raises(ValueError, match="alpha"):
+        ResidualConfig(alpha=())
+
+
+@pytest.mark.parametrize("leader_action", ["torque", "velocity"])
+def test_the_residual_is_clipped_to_its_range_on_every_path(leader_action):
+    kw = dict(preset="random", leader_action=leader_action, inner_dt=1e-2)
+    outs = []
+    for a in (np.array([5.0, -7.0]), np.array([1.0, -1.0])):
+        env = ResidualEnv(gym.make("wmrf_env/LeaderTracking-v1", **kw), ResidualConfig(alpha=0.5))
+        env.reset(seed=2)
+        obs, r, _, _, info = env.step(a)
+        outs.append((obs, r, info))
+    assert np.array_equal(outs[0][0], outs[1][0]) and outs[0][1] == outs[1][1]
+    assert outs[0][2]["residual_clipped"].tolist() == [True]
+    assert outs[1][2]["residual_clipped"].tolist() == [False]
+    np.testing.assert_array_equal(outs[0][2]["residual"], [[1.0, -1.0]])

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from training.config import Mode
 from training.stats_io import ObsStats
 from wmrf_env.loop import run_batch
 from wmrf_env.residual import ResidualConfig, ResidualVectorEnv
@@ -36,7 +37,7 @@ class Controller:
     residual: ResidualConfig
     model: Any = None  # an SB3 model, or None for the reference alone
     obs_stats: ObsStats | None = None  # the training VecNormalize's statistics, if used
-    mode: str = "residual"  # "residual" or "pure"
+    mode: Mode = "residual"  # "residual" or "pure"
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         if self.model is None:

@@ -148,6 +148,9 @@ class FormationConfig:
     v_range: tuple[float, float] = (-4.0, 4.0)  # m/s, velocity action range
     w_range: tuple[float, float] = (-2.0, 2.0)  # rad/s
     u_max: tuple[float, float] = (64.0, 64.0)  # N, torque action range +/-u_max
+    # Velocity-tracked robots apply at most u_max (the inner loop's torque is clipped at the
+    # actuator). False: no limit unless velocity_loop.u_max is set (the v0 envs' behaviour).
+    limit_tracked_torque: bool = True
     disturbance: DisturbanceMode = "random"  # "random", "paper" (eq. 33, leader), "none"
     disturbance_ranges: DisturbanceRanges = field(default_factory=DisturbanceRanges)
     disturbed: Disturbed = "leader"  # "leader", "all" or "followers" (torque-level robots only)
@@ -306,6 +309,7 @@ class FormationConfig:
             nominal=self.plant,
             loop=self.loop_config,
             physics_substeps=self.physics_substeps,
+            limit_tracked_torque=self.limit_tracked_torque,
             kinematic_substeps=self.kinematic_substeps,
         )
 

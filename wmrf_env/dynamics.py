@@ -15,7 +15,7 @@ inputs (2):        ``u = [u1, u2]`` of eq. (22) (N), disturbance ``F_bar = [f_v,
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -27,9 +27,10 @@ X, Y, THETA, XV, V, W = range(6)
 POSE = slice(X, THETA + 1)  # robot_state[..., POSE] -> [x, y, theta]
 VEL = slice(V, W + 1)  # robot_state[..., VEL] -> [v, omega]
 Z = [XV, THETA]  # robot_state[..., Z] -> z = [x_v, theta] of eq. (22)
+XY = slice(X, Y + 1)  # robot_state[..., XY] -> the position [x, y]
 
-Method = str
-INTEGRATORS = ("rk4", "euler")
+Method = Literal["rk4", "euler"]
+INTEGRATORS: tuple[str, ...] = get_args(Method)
 
 
 def kinematics(pose: np.ndarray, vel: np.ndarray, d: float | np.ndarray) -> np.ndarray:
@@ -56,9 +57,9 @@ def robot_rhs(
     ``D(q) z_ddot + F_bar = u`` with ``D = diag(m, (J - m d^2)/R)`` and ``z = [x_v, theta]``.
     """
     out = np.empty(np.broadcast_shapes(state.shape, np.shape(u)[:-1] + (STATE_DIM,)))
-    out[..., 0:3] = kinematics(state[..., 0:3], state[..., 4:6], params.d)
+    out[..., POSE] = kinematics(state[..., POSE], state[..., VEL], params.d)
     out[..., 3] = state[..., 4]
-    out[..., 4:6] = (u - disturbance) / params.inertia_diag
+    out[..., VEL] = (u - disturbance) / params.inertia_diag
     return out
 
 
@@ -142,8 +143,8 @@ def step_robot(
     acc = (u - disturbance) / params.inertia_diag
     d = params.d
     for _ in range(substeps):
-        pose = state[..., 0:3]
-        vel0 = state[..., 4:6]
+        pose = state[..., POSE]
+        vel0 = state[..., VEL]
         velm = vel0 + (0.5 * h) * acc
         vel1 = vel0 + h * acc
         k1 = kinematics(pose, vel0, d)
@@ -151,9 +152,9 @@ def step_robot(
         k3 = kinematics(pose + (0.5 * h) * k2, velm, d)
         k4 = kinematics(pose + h * k3, vel1, d)
         new = np.empty(k4.shape[:-1] + (STATE_DIM,))
-        new[..., 0:3] = pose + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        new[..., POSE] = pose + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         new[..., 3] = state[..., 3] + h * vel0[..., 0] + (0.5 * h * h) * acc[..., 0]
-        new[..., 4:6] = vel1
+        new[..., VEL] = vel1
         state = new
     return state
 

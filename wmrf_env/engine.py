@@ -123,6 +123,8 @@ class FormationEngine:
         self.k[idx] = 0
         self.leader[idx] = initial_robot_state(lpose)
         self.followers[idx] = initial_robot_state(fposes)
+        for arr in self.stats:  # a new episode has no previous step to report
+            arr[idx] = 0.0
         self.leader_model.reset_aux(self.leader_aux, self.leader, idx)
         self.follower_model.reset_aux(self.follower_aux, self.followers, idx)
         if self.leader_torque_offset is not None:
@@ -240,8 +242,10 @@ class FormationEngine:
         """Hold ``offset`` (B, 2) N on the leader's torque from the next step on.
 
         ``None`` means none. It is added to the torque command of a torque robot, or inside the
-        inner loop of a velocity-tracked one, before the actuator limit; a new episode resets a
-        row's offset to zero. A robot model without a torque input refuses it.
+        inner loop of a velocity-tracked one, before the model's actuator limit (a torque
+        robot's ``u_max``; for a velocity-tracked one the inner loop's own
+        ``velocity_loop.u_max``, none by default). A new episode resets a row's offset to zero.
+        A robot model without a torque input refuses it.
         """
         if offset is None:
             self.leader_torque_offset = None

@@ -1,27 +1,28 @@
-"""PettingZoo module of the formation environment (version 0).
+"""PettingZoo module of the formation environment, version 0 (kept for reproducibility).
 
-``parallel_env(**kwargs)`` returns a :class:`~wmrf_env.envs.FormationParallelEnv`;
-``raw_env`` is its AEC conversion, ``env`` the AEC env with PettingZoo's order-enforcing
-wrapper (``parallel_to_aec`` applies it). Keyword arguments are those of
-``FormationParallelEnv``.
+As :mod:`wmrf_env.formation_v1`, except that velocity-tracked robots apply the torque of their
+inner loop without the actuator limit ``u_max`` (``limit_tracked_torque=False``, unless a
+``config`` is passed). New work should use ``formation_v1``.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 from pettingzoo.utils import conversions
 
-from wmrf_env.envs.formation_env import FormationParallelEnv
+from wmrf_env.envs.formation_env import FormationParallelEnv, v0_defaults
 
 __all__ = ["env", "parallel_env", "raw_env"]
 
 
-def parallel_env(**kwargs) -> FormationParallelEnv:
-    return FormationParallelEnv(**kwargs)
+def parallel_env(**kwargs: Any) -> FormationParallelEnv:
+    return FormationParallelEnv(**v0_defaults(kwargs))
 
 
-def raw_env(**kwargs):
-    return conversions.parallel_to_aec_wrapper(FormationParallelEnv(**kwargs))
+def raw_env(**kwargs: Any):
+    return conversions.parallel_to_aec_wrapper(parallel_env(**kwargs))
 
 
-def env(**kwargs):
-    return conversions.parallel_to_aec(FormationParallelEnv(**kwargs))
+def env(**kwargs: Any):
+    return conversions.parallel_to_aec(parallel_env(**kwargs))

@@ -177,11 +177,12 @@ class FormationPolicyBase:
 def residual_action(
     reference: np.ndarray, residual: np.ndarray, alpha
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The residual-RL combination: ``(clip(reference + alpha * residual, -1, 1), unclipped)``.
+    """The residual-RL combination: ``(clip(reference + alpha * r, -1, 1), unclipped sum)``.
 
-    It acts on normalised actions; ``alpha`` broadcasts (a float, or one per agent and channel).
+    It acts on normalised actions: the residual is first clipped to its range,
+    ``r = clip(residual, -1, 1)``; ``alpha`` broadcasts (a float, or one per agent and channel).
     """
-    raw = reference + alpha * residual
+    raw = reference + alpha * np.clip(residual, -1.0, 1.0)
     return np.clip(raw, -1.0, 1.0), raw
 
 

@@ -5,15 +5,22 @@ Executed action = reference action + ``alpha * residual``, saturated after the s
 * ``level="torque"`` (default): the residual acts on the torque. For a robot in torque mode
   it is added to the reference's (normalised) ATSMC torque action and the sum is clipped to
   [-1, 1]; for the leader in velocity mode (the env's inner ATSMC loop) it becomes a torque
-  offset ``alpha * residual * u_max`` (N) added to the ATSMC output inside the step and
-  clipped by the env's actuator limit ``u_max``.
+  offset ``alpha * residual * u_max`` (N) added to the ATSMC output inside the step; the
+  applied torque is then clipped at the actuator limit ``u_max`` (the v1 envs; the v0 envs
+  apply it unlimited).
 * ``level="velocity"``: the residual is added to the MPC's (normalised) velocity command.
 
 ``alpha`` is per agent (a float applies to all) and can ramp up linearly over
-``alpha_warmup_steps`` env steps. ``observe_reference`` appends the reference's normalised
-actions to the observation. ``info`` carries ``reference_action``, ``residual`` and
-``clipped`` (the amount removed by saturation). A zero residual reproduces the reference
+``alpha_warmup_steps`` calls of ``step`` (vector steps of the batched wrapper, each
+``num_envs`` env steps). ``observe_reference`` appends the reference's normalised
+actions to the observation. The residual is clipped to its range [-1, 1] first, on every
+path. ``info`` carries ``reference_action``, ``residual`` (as applied), ``residual_clipped``
+(the given residual was outside its range) and ``clipped`` (the amount removed by the
+saturation of the sum). A zero residual reproduces the reference
 policy exactly (tested).
+
+The default ``alpha`` applies to every agent; with velocity-mode followers (the default
+formation env) give the followers 0, e.g. ``alpha=[0.3, 0, 0]``, or use torque-mode followers.
 
 Wrappers: :class:`ResidualEnv` (Gymnasium ``LeaderTrackingEnv`` / ``FormationEnv``),
 :class:`ResidualParallelEnv` (PettingZoo), :class:`ResidualVectorEnv` (the batched env, with
@@ -35,7 +42,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from baselines.mpc import MPCConfig
 from baselines.policy import ReferencePolicy
-from wmrf_env._validation import check_int, check_nonnegative, from_mapping
+from wmrf_env._validation import check_int, from_mapping
 from wmrf_env.interface import residual_action
 from wmrf_env.robots.atsmc import ATSMCConfig
 from wmrf_env.vector import FormationVectorEnv
@@ -69,12 +76,11 @@ class ResidualConfig:
             elif not isinstance(value, cls):
                 raise TypeError(f"{name} must be a {cls.__name__} or a mapping, got {value!r}")
         a = np.atleast_1d(np.asarray(self.alpha, dtype=float))
-        if a.ndim != 1 or not np.all(np.isfinite(a)) or np.any(a < 0):
+        if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)) or np.any(a < 0):
             raise ValueError(f"alpha must be >= 0 (a float or one per agent), got {self.alpha!r}")
         if self.level not in LEVELS:
             raise ValueError(f"level must be one of {LEVELS}, got {self.level!r}")
         check_int("alpha_warmup_steps", self.alpha_warmup_steps, 0)
-        check_nonnegative("alpha[0]", float(a[0]))
 
 
 class _ResidualCore:
@@ -126,9 +132,10 @@ class _ResidualCore:
 
     def combine(self, residual: np.ndarray):
         """``(executed actions (B, R, 2), leader torque offset (B, 2) or None, info)``."""
-        r = np.asarray(residual, dtype=float).reshape(self.B, self.R, 2)
-        if not np.all(np.isfinite(r)):
+        given = np.asarray(residual, dtype=float).reshape(self.B, self.R, 2)
+        if not np.all(np.isfinite(given)):
             raise ValueError("residual actions must be finite")
+        r = np.clip(given, -1.0, 1.0)  # the residual's range, on every path
         al = self.scale()[None, :, None]
         self.steps += 1
         if self.offset_leader:
@@ -142,7 +149,12 @@ class _ResidualCore:
         clipped = np.abs(raw - out)
         if offset is not None:
             clipped[:, 0] = 0.0  # the env reports the torque saturation itself
-        info = {"reference_action": self.a_ref.copy(), "residual": r.copy(), "clipped": clipped}
+        info = {
+            "reference_action": self.a_ref.copy(),
+            "residual": r.copy(),  # as applied (clipped to [-1, 1])
+            "residual_clipped": np.any(given != r, axis=-1),
+            "clipped": clipped,
+        }
         return out, offset, info
 
 
@@ -153,7 +165,7 @@ def _augmented_box(space: spaces.Box, k: int) -> spaces.Box:
     return spaces.Box(low, high, dtype=np.float32)
 
 
-class ResidualEnv(gym.Wrapper):
+class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Residual wrapper for ``LeaderTrackingEnv`` / ``FormationEnv`` (Gymnasium).
 
     The agent's action (same space as the env's) is the residual. Observations gain the
@@ -164,7 +176,8 @@ class ResidualEnv(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, residual: ResidualConfig | None = None) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, residual=residual)
+        gym.Wrapper.__init__(self, env)
         self.res = residual or ResidualConfig()
         self.core = _ResidualCore(env.unwrapped.config, self.res, 1)  # type: ignore[attr-defined]
         n_ref = 2 * self.core.R if self.res.observe_reference else 0

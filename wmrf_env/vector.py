@@ -22,7 +22,7 @@ with its own Generator, so sub-env ``i`` reproduces a single env reset with the 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 from gymnasium import spaces
@@ -32,9 +32,11 @@ from gymnasium.vector.utils import batch_space
 
 from wmrf_env.config import FormationConfig
 from wmrf_env.envs.core import FOLLOWER_OBS, LEADER_OBS, OBS_LIMIT, FormationTask
-from wmrf_env.envs.formation_env import LeaderTrackingEnv, _resolve_config
+from wmrf_env.envs.formation_env import LeaderTrackingEnv, _resolve_config, v0_defaults
 
-VIEWS = ("leader", "formation")
+View = Literal["leader", "formation"]
+Autoreset = Literal["next_step", "same_step"]
+VIEWS: tuple[str, ...] = get_args(View)
 AUTORESET = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
 
 
@@ -54,8 +56,8 @@ class FormationVectorEnv(VectorEnv):
         self,
         num_envs: int = 1,
         *,
-        view: str = "formation",
-        autoreset_mode: str = "next_step",
+        view: View = "formation",
+        autoreset_mode: Autoreset = "next_step",
         config: FormationConfig | None = None,
         preset: str | None = "random",
         render_mode: str | None = None,
@@ -168,7 +170,10 @@ class FormationVectorEnv(VectorEnv):
             raise ValueError(f"actions must be finite; non-finite rows {bad}")
         resetting = self._needs_reset.copy()
         if self.autoreset == "next_step" and resetting.any():
-            a = np.where(resetting[:, None], 0.0, a)
+            a = np.where(resetting[:, None], 0.0, a)  # the throwaway step of a finished row
+            off = self.task.engine.leader_torque_offset
+            if off is not None:
+                off[resetting] = 0.0
         r, term, trunc, reasons = self.task.step(a.reshape(B, R, 2))
         rewards = r.sum(axis=1)
         if self.autoreset == "next_step":
@@ -219,3 +224,13 @@ def make_formation_vec(num_envs: int = 1, **kwargs) -> FormationVectorEnv:
     """``vector_entry_point`` of ``wmrf_env/Formation-v1``."""
     kwargs.pop("vectorization_mode", None)
     return FormationVectorEnv(num_envs, view="formation", **kwargs)
+
+
+def make_leader_vec_v0(num_envs: int = 1, **kwargs) -> FormationVectorEnv:
+    """``vector_entry_point`` of ``wmrf_env/LeaderTracking-v0``."""
+    return make_leader_vec(num_envs, **v0_defaults(kwargs))
+
+
+def make_formation_vec_v0(num_envs: int = 1, **kwargs) -> FormationVectorEnv:
+    """``vector_entry_point`` of ``wmrf_env/Formation-v0``."""
+    return make_formation_vec(num_envs, **v0_defaults(kwargs))

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from wmrf_env._io import atomic_write_bytes, jsonable
 from wmrf_env.bench import report
-from wmrf_env.bench.backends import BACKENDS, run_local, run_ray
+from wmrf_env.bench.backends import BACKENDS, Backend, run_local, run_ray
 from wmrf_env.bench.controllers import DEFAULT_CONTROLLERS, ControllerSpec, resolve_controller
 from wmrf_env.bench.runner import Cell, make_cell
 from wmrf_env.bench.suites import DEFAULT_SUITE, Suite, get_suite, suite_hash, validate_seeds
@@ -128,7 +128,7 @@ def run_bench(
     seeds=None,
     seconds: float | None = None,
     out: str | Path | None = None,
-    backend: str = "local",
+    backend: Backend = "local",
     address: str | None = None,
     workers: int | None = None,
     plots: bool = True,

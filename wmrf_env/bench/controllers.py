@@ -37,7 +37,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -62,13 +62,30 @@ class ReferenceOptions:
     limits: bool = False  # the ATSMC saturates at the scenario's u_max
     follower_mpc: MPCConfig | None = None  # the followers' MPCs, if they differ from mpc
 
+    def __post_init__(self) -> None:
+        for name in ("mpc", "atsmc", "follower_mpc"):
+            value = getattr(self, name)
+            cls = ATSMCConfig if name == "atsmc" else MPCConfig
+            if isinstance(value, Mapping):
+                object.__setattr__(self, name, from_mapping(cls, value, where=name))
+            elif not (isinstance(value, cls) or (value is None and name == "follower_mpc")):
+                raise TypeError(f"{name} must be a {cls.__name__} or a mapping, got {value!r}")
+
+
+Checkpoint = Literal["best", "final", "checkpoint"]  # the model folders of a training run
+CHECKPOINTS: tuple[str, ...] = get_args(Checkpoint)
+
 
 @dataclass(frozen=True)
 class ModelOptions:
     """A trained run of ``wmrf train``: its folder and the checkpoint that acts."""
 
     path: str
-    which: str = "best"
+    which: Checkpoint = "best"
+
+    def __post_init__(self) -> None:
+        if self.which not in CHECKPOINTS:
+            raise ValueError(f"which must be one of {CHECKPOINTS}, got {self.which!r}")
 
 
 #: kind -> options type; a kind without one (a user's own) keeps its options mapping.
@@ -211,7 +228,7 @@ class Agent(abc.ABC):
     """What acts in one cell: ``reset``, ``act`` and optional diagnostics."""
 
     @abc.abstractmethod
-    def __init__(self, cfg, options: dict, batch: int) -> None:
+    def __init__(self, cfg, options: Any, batch: int) -> None:
         """Build for env config ``cfg``, the spec's ``options`` and ``batch`` episodes."""
 
     @abc.abstractmethod

@@ -22,13 +22,12 @@ from wmrf_env._io import jsonable
 from wmrf_env.bench.controllers import ControllerSpec, build
 from wmrf_env.bench.metrics import episode_metrics, floor_failure
 from wmrf_env.bench.suites import Scenario, get_suite, suite_hash
-from wmrf_env.dynamics import POSE, VEL
+from wmrf_env.dynamics import POSE, VEL, XY
 from wmrf_env.formation import formation_to_pose
 from wmrf_env.interface import StateLayout
 from wmrf_env.loop import run_batch
 from wmrf_env.vector import FormationVectorEnv
 
-POS = slice(0, 2)  # [x, y] of a robot state
 LEADER = StateLayout(0).leader  # the leader's block of the global state
 
 
@@ -137,14 +136,14 @@ def _simulate(cell: Cell) -> tuple[list[dict], dict]:
         rec["e"][k] = info["tracking_error"]
         rec["u"][k] = info["applied_input"]
         rec["F"][k] = info["disturbance"]
-        rec["p"][k, :, 0] = eng.leader[:, POS]
+        rec["p"][k, :, 0] = eng.leader[:, XY]
         rec["vel"][k, :, 0] = eng.leader[:, VEL]
         if n:
-            rec["p"][k, :, 1:] = eng.followers[..., POS]
+            rec["p"][k, :, 1:] = eng.followers[..., XY]
             rec["vel"][k, :, 1:] = eng.followers[..., VEL]
             rec["X"][k] = eng.formation()
             pd = formation_to_pose(eng.leader[:, None, POSE], eng.slots, eng.leader_d())
-            rec["pd"][k] = pd[..., POS]
+            rec["pd"][k] = pd[..., XY]
 
     book = run_batch(venv.step, act, obs, B, K, record)
     failed, reasons, length = book.failed, book.reasons, book.length

@@ -216,7 +216,11 @@ FROZEN: dict[str, str] = {
 
 #: FormationConfig fields added after standard-v1 was frozen, with their defaults: left out of
 #: a scenario's canonical form while at the default, so that old suites keep their hash.
-ADDED_FIELDS: dict[str, Any] = {"leader_robot": None, "follower_robot": None}
+ADDED_FIELDS: dict[str, Any] = {
+    "leader_robot": None,
+    "follower_robot": None,
+    "limit_tracked_torque": True,
+}
 
 
 def _canonical_config(cfg) -> dict:

@@ -37,6 +37,27 @@ def _resolve_config(config: FormationConfig | None, preset: str | None, override
     return make_config(preset, **overrides)
 
 
+def v0_defaults(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of a v0 env (``formation_v0``, the ``-v0`` ids).
+
+    Velocity-tracked robots without the actuator limit, unless a ``config`` is given (it says
+    for itself).
+    """
+    if kwargs.get("config") is None:
+        kwargs = {"limit_tracked_torque": False, **kwargs}
+    return kwargs
+
+
+def leader_tracking_v0(**kwargs: Any) -> LeaderTrackingEnv:
+    """Entry point of ``wmrf_env/LeaderTracking-v0``."""
+    return LeaderTrackingEnv(**v0_defaults(kwargs))
+
+
+def formation_env_v0(**kwargs: Any) -> FormationEnv:
+    """Entry point of ``wmrf_env/Formation-v0``."""
+    return FormationEnv(**v0_defaults(kwargs))
+
+
 def with_max_cycles(cfg: FormationConfig, max_cycles: int | None) -> FormationConfig:
     """PettingZoo's ``max_cycles``: the episode length in steps.
 
@@ -225,6 +246,11 @@ class FormationParallelEnv(ParallelEnv):
         max_cycles: int | None = None,
         **overrides: Any,
     ) -> None:
+        if max_cycles is not None and "episode_seconds" in overrides:
+            raise ValueError(
+                f"pass max_cycles={max_cycles!r} or episode_seconds="
+                f"{overrides['episode_seconds']!r}, not both (max_cycles sets episode_seconds)"
+            )
         self.config = with_max_cycles(_resolve_config(config, preset, overrides), max_cycles)
         self.task = FormationTask(self.config, 1)
         self.possible_agents = list(self.task.agents)

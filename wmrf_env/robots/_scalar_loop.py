@@ -34,6 +34,7 @@ def leader_period_scalar(
     atsmc,
     plant,
     torque_offset: np.ndarray | None,
+    actuator_limit: np.ndarray | None,
     log: Mapping[str, LogSink] | None,
     log_start: int,
 ):
@@ -46,7 +47,7 @@ def leader_period_scalar(
     Kv0, Kv1 = cfg.K_v
     mu0, mu1 = cfg.mu
     D0, D1 = (float(x) for x in atsmc.D)
-    DN0, DN1 = (float(x) for x in atsmc._DN)
+    DN0, DN1 = (float(x) for x in atsmc.DN)
     phi = cfg.boundary_layer
     adapt = cfg.adaptation
     aw = cfg.anti_windup
@@ -55,6 +56,10 @@ def leader_period_scalar(
     fm0, fm1 = cfg.F_hat_max
     off0, off1 = (0.0, 0.0) if torque_offset is None else (float(x) for x in torque_offset)
     has_off = torque_offset is not None
+    has_lim = actuator_limit is not None
+    al0, al1 = (math.inf, math.inf)
+    if actuator_limit is not None:
+        al0, al1 = (float(x) for x in actuator_limit)
     pd = float(plant.d)
     P0, P1 = (float(x) for x in plant.inertia_diag)
     zdd0, zdd1 = float(slope[0]), float(slope[1])
@@ -106,6 +111,9 @@ def leader_period_scalar(
         if has_off:
             u0 = min(max(u0 + off0, -um0), um0)
             u1 = min(max(u1 + off1, -um1), um1)
+        if has_lim:
+            u0 = min(max(u0, -al0), al0)
+            u1 = min(max(u1, -al1), al1)
         F0, F1 = F_l[j]
         if keep:
             r_u.append((u0, u1))

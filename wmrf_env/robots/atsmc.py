@@ -106,7 +106,7 @@ class ATSMC:
         self.mu = np.asarray(cfg.mu)
         self.u_max = None if cfg.u_max is None else np.asarray(cfg.u_max)
         self.F_hat_max = np.asarray(cfg.F_hat_max)
-        self._DN = self.D * self.N
+        self.DN = self.D * self.N  # D N of eq. (26)
 
     def initial_state(self, batch_shape: tuple[int, ...] = ()) -> ATSMCState:
         """``E(0) = 0`` and ``F_hat(0) = 0`` (the paper scenario's convention)."""
@@ -129,7 +129,7 @@ class ATSMC:
             -self.K_w * s
             - self.K_v * self.switching(s)
             + self.D * zdd_d
-            - self._DN * E_dot
+            - self.DN * E_dot
             + state.F_hat
         )  # eq. (26)
         if self.u_max is not None:

@@ -68,6 +68,7 @@ class RobotSettings:
     nominal: RobotParams  # the inner loop's model of the plant
     loop: ATSMCConfig  # the velocity loop's gains, dt = inner step
     physics_substeps: int = 1  # RK4 substeps per torque-mode step
+    limit_tracked_torque: bool = True  # a velocity-tracked robot applies at most u_max
     kinematic_substeps: int = 10  # RK4 substeps per kinematic step
 
 

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from wmrf_env.disturbances import Disturbance, split_disturbance
-from wmrf_env.dynamics import step_robot
+from wmrf_env.dynamics import VEL, Method, Z, step_robot
 from wmrf_env.params import PlantParams
 from wmrf_env.robots._scalar_loop import leader_period_scalar
 from wmrf_env.robots.atsmc import ATSMC, ATSMCState
@@ -69,8 +69,9 @@ def leader_period(
     plant: PlantParams,
     disturbance: Disturbance,
     *,
-    method: str = "rk4",
+    method: Method = "rk4",
     torque_offset: np.ndarray | None = None,
+    actuator_limit: np.ndarray | None = None,
     log: Mapping[str, LogSink] | None = None,
     log_start: int = 0,
     scalar_fast_path: bool = True,
@@ -80,9 +81,11 @@ def leader_period(
     Each inner step holds ``u`` and ``F_bar`` over ``dt`` (zero-order hold) and integrates the
     plant (2)+(22) with ``method``. ``torque_offset`` (same shape as ``u``) is added to the
     ATSMC command before the plant (a torque-level residual); the actuator limit of the
-    ATSMC config then still applies. ``log`` arrays of shape ``(n_total, ..., 2)`` receive
-    inner-step records at rows ``log_start ...``. An unbatched robot with a time-only
-    disturbance takes a scalar fast path with the same arithmetic (``scalar_fast_path``).
+    ATSMC config then still applies. ``actuator_limit`` (N, per channel) is the plant's: the
+    applied torque is clipped at it whatever the ATSMC knows (``None``: no limit). ``log``
+    arrays of shape ``(n_total, ..., 2)`` receive inner-step records at rows
+    ``log_start ...``. An unbatched robot with a time-only disturbance takes a scalar fast
+    path with the same arithmetic (``scalar_fast_path``).
     """
     dt = atsmc.config.dt
     n = inner_steps(T, dt)
@@ -109,6 +112,7 @@ def leader_period(
             atsmc,
             plant,
             torque_offset,
+            actuator_limit,
             log,
             log_start,
         )  # same arithmetic on Python floats (numpy overhead dominates 2-vectors)
@@ -116,14 +120,16 @@ def leader_period(
         return LeaderLoopState(r, ATSMCState(E, F_hat), z_end, np.array(vd_new, dtype=float))
     for j in range(n):
         vd = vd_all[j]
-        z = robot[..., [3, 2]]
-        vel = robot[..., 4:6]
+        z = robot[..., Z]
+        vel = robot[..., VEL]
         out, ctrl = atsmc.control(ctrl, z - zd_all[j], vel - vd, slope)
         u = out.u
         if torque_offset is not None:
             u = u + torque_offset
             if u_max is not None:
                 u = np.clip(u, -u_max, u_max)
+        if actuator_limit is not None:
+            u = np.clip(u, -actuator_limit, actuator_limit)
         if d_vel is None:
             assert F_time is not None  # no velocity-dependent part: all of it is time-only
             F = F_time[j]

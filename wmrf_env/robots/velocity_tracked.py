@@ -38,9 +38,15 @@ class TrackerState(NamedTuple):
 class VelocityTrackedRobot(RobotModel):
     """``[v, omega]`` commands tracked by the ATSMC.
 
-    The controller's model of ``D`` is the nominal plant. The actuator limit is the loop's
-    ``u_max`` (none by default).
+    The controller's model of ``D`` is the nominal plant. The applied torque is clipped at the
+    actuator limit ``u_max`` (unless ``limit_tracked_torque`` is off: the v0 envs' behaviour);
+    the ATSMC itself knows of a limit only through its own ``u_max`` (none by default), which
+    drives its anti-windup.
     """
+
+    def _limit(self) -> np.ndarray | None:
+        s = self.settings
+        return np.asarray(s.u_max, dtype=float) if s.limit_tracked_torque else None
 
     name = "velocity_tracked"
     command = "velocity"
@@ -95,6 +101,7 @@ class VelocityTrackedRobot(RobotModel):
                 plant_row(plant, 0),
                 _Row(disturbance, 0),
                 torque_offset=None if torque_offset is None else torque_offset[0],
+                actuator_limit=self._limit(),
                 log=log,
             )
             new_robot = out.robot[None]
@@ -112,6 +119,7 @@ class VelocityTrackedRobot(RobotModel):
             plant,
             disturbance,
             torque_offset=torque_offset,
+            actuator_limit=self._limit(),
             log=log,
         )
         new_aux = TrackerState(out.ctrl.E, out.ctrl.F_hat, out.z_d, out.vd_prev)
