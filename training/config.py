@@ -10,6 +10,8 @@ from pathlib import Path
 from typing import Any, Literal, get_args
 
 from wmrf_env._validation import check_int, check_positive, from_mapping
+from wmrf_env.config import make_config
+from wmrf_env.envs import LeaderTrackingEnv
 from wmrf_env.residual import ResidualConfig
 
 Algo = Literal["ppo", "sac", "td3"]
@@ -105,9 +107,6 @@ class TrainConfig:
         self.env_config()
 
     def env_config(self):
-        from wmrf_env.config import make_config
-        from wmrf_env.envs import LeaderTrackingEnv
-
         kw = dict(self.env)
         preset = kw.pop("preset", "random")
         if self.agent == "leader":  # the LeaderTracking view's defaults

@@ -25,6 +25,7 @@ from training.stats_io import ObsStats
 from wmrf_env.loop import run_batch
 from wmrf_env.residual import ResidualConfig, ResidualVectorEnv
 from wmrf_env.stats import bootstrap_ci
+from wmrf_env.vector import FormationVectorEnv
 
 __all__ = ["Controller", "bootstrap_ci", "run_episodes", "run_follower_episodes", "summarize"]
 
@@ -58,8 +59,6 @@ def run_episodes(
     residual = dataclasses.replace(ctrl.residual, alpha_warmup_steps=0)
     if ctrl.mode == "pure":
         # the reference is not in the loop: alpha = 1 on the raw action, reference ignored
-        from wmrf_env.vector import FormationVectorEnv
-
         venv = FormationVectorEnv(B, view="leader", autoreset_mode="same_step", config=cfg)
         obs, _ = venv.reset(seed=list(seeds))
         step = lambda a: venv.step(a)

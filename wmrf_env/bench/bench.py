@@ -20,6 +20,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from wmrf_env import __version__
 from wmrf_env._io import atomic_write_bytes, jsonable
 from wmrf_env.bench import report
 from wmrf_env.bench.backends import BACKENDS, Backend, run_local, run_ray
@@ -231,6 +232,4 @@ def run_bench(
 
 
 def _version() -> str:
-    from wmrf_env import __version__
-
     return __version__

@@ -44,8 +44,11 @@ import numpy as np
 from baselines.classical import ClassicalConfig, ClassicalPolicy
 from baselines.mpc import MPCConfig
 from baselines.policy import ReferencePolicy
+from training.config import TrainConfig
 from training.stats_io import STATS_FILE
 from wmrf_env._validation import from_mapping
+from wmrf_env.bench.suites import COMMON
+from wmrf_env.config import make_config
 from wmrf_env.interface import LEADER_OBS, residual_action, torque_mask
 from wmrf_env.robots.atsmc import ATSMCConfig
 
@@ -206,11 +209,6 @@ def resolve_controller(text: str) -> ControllerSpec:
 
 def _check_training_env(text: str, cfg: dict) -> None:
     """The run's leader must act as the suites' leader does (torque mode, same step)."""
-    from training.config import TrainConfig
-    from wmrf_env._validation import from_mapping
-    from wmrf_env.bench.suites import COMMON
-    from wmrf_env.config import make_config
-
     try:
         env = from_mapping(TrainConfig, cfg, where="training config").env_config()
     except (TypeError, ValueError) as e:

@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from baselines.mpc import MPCConfig
+from wmrf_env import __version__
 from wmrf_env._io import jsonable
 from wmrf_env.bench.controllers import ControllerSpec, build
 from wmrf_env.bench.metrics import episode_metrics, floor_failure
@@ -47,8 +49,6 @@ class Cell:
 
 def make_cell(suite, scenario: Scenario, spec: ControllerSpec, seeds, seconds) -> Cell:
     """A cell with its resume key: a hash of everything that determines its result."""
-    from wmrf_env import __version__
-
     material = {
         "suite": suite.id,
         "suite_hash": suite_hash(suite),
@@ -189,8 +189,6 @@ def _simulate(cell: Cell) -> tuple[list[dict], dict]:
 
 def _mpc_bounds() -> dict:
     """The MPC's input box (15) and output box (18), for ``constraint_violation``."""
-    from baselines.mpc import MPCConfig
-
     c = MPCConfig()
     return {
         "v": c.v_bounds,

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from wmrf_env._validation import check_nonnegative, check_positive, parse_seeds, validate_seeds
+from wmrf_env.config import make_config
 
 __all__ = ["parse_seeds", "validate_seeds"]  # re-exported: they live with the validators
 
@@ -57,8 +58,6 @@ class Scenario:
 
     def env_config(self, seconds: float | None = None):
         """The :class:`~wmrf_env.config.FormationConfig` of this scenario."""
-        from wmrf_env.config import make_config
-
         kw = dict(self.env)
         preset = kw.pop("preset", "random")
         kw = {**COMMON, **kw, "episode_seconds": float(seconds or self.seconds)}
