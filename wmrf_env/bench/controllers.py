@@ -16,6 +16,8 @@ they differ, ``atsmc``, ``compensation``, and ``limits``: the ATSMC gets the sce
   and uses projection anti-windup on its adaptive estimate;
 * ``reference_smooth``: ``reference_limits`` plus a 0.05 boundary layer on the ATSMC's
   switching term (``sat`` for ``sgn``): the reference the residual-RL recipes train on;
+* ``reference_d``: paper gains; the leader MPC predicts with the centroid offset ``d``
+  (``MPCConfig.include_d``), which removes the point-mass model's steady offset;
 * ``reference_no_comp``: paper gains without the adaptive compensation (``F^ = 0``);
 * ``classical``: Kanayama tracking + PI velocity loops (:mod:`baselines.classical`).
 
@@ -155,6 +157,12 @@ BUILTIN: dict[str, ControllerSpec] = {
             "reference",
             {"atsmc": {"anti_windup": "projection", "boundary_layer": 0.05}, "limits": True},
             "reference_limits + a 0.05 boundary layer (the residual-RL recipes' base)",
+        ),
+        ControllerSpec(
+            "reference_d",
+            "reference",
+            {"mpc": {"include_d": True}},
+            "MPC + ATSMC, the leader MPC's prediction model includes the offset d",
         ),
         ControllerSpec(
             "reference_no_comp",
