@@ -27,8 +27,9 @@ import numpy as np
 
 from baselines.mpc import MPCConfig
 from baselines.reference import ReferenceController
+from wmrf_env._validation import check_nonnegative
 from wmrf_env.config import FormationConfig
-from wmrf_env.dynamics import POSE, VEL, Z
+from wmrf_env.dynamics import POSE, THETA, VEL, Z
 from wmrf_env.interface import FormationPolicyBase
 from wmrf_env.interface import agent_actions as _agent_actions
 from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
@@ -68,6 +69,15 @@ class ReferencePolicy(FormationPolicyBase):
     follower_u_ref:
         Linearisation velocities of the follower MPCs; None: rigid-formation velocities from
         the leader's reference velocity (equal to the paper's ``[1.8, 0.2]``, ``[2.2, 0.2]``).
+    lateral_integral:
+        Gain ``k_I`` (rad/s per m·s) of a non-learning integral action on the leader's
+        body-frame lateral error ``e_lat = -sin(th) e_x + cos(th) e_y`` (``e = q_l - q_r``):
+        at every re-plan, ``I += e_lat T`` while ``|e_lat| <= lateral_window`` (conditional
+        integration: the transient from a large initial error does not wind it up), and the
+        MPC's ``w`` command is lowered by ``k_I I``. It removes the steady lateral offset of
+        the point-mass MPC model. 0: off.
+    lateral_window:
+        m, the band of ``|e_lat|`` inside which the integral action integrates.
     batch:
         Number of envs acted for at once (states of shape ``(batch, S)``); with ``batch=1``
         an unbatched state ``(S,)`` gives unbatched actions.
@@ -83,8 +93,12 @@ class ReferencePolicy(FormationPolicyBase):
         follower_u_ref=None,
         batch: int = 1,
         follower_mpc: MPCConfig | None = None,
+        lateral_integral: float = 0.0,
+        lateral_window: float = 0.1,
     ) -> None:
         self.cfg = cfg = config
+        self.lateral_integral = check_nonnegative("lateral_integral", lateral_integral)
+        self.lateral_window = check_nonnegative("lateral_window", lateral_window)
         dt = cfg.resolved_step_dt
         mpc = _at_period(mpc or MPCConfig(), cfg.T, "mpc")
         if follower_mpc is not None:
@@ -125,6 +139,7 @@ class ReferencePolicy(FormationPolicyBase):
             self.cmd_prev = np.zeros((B, R, 2))
             self.tstate = self.atsmc.initial_state((B, R))
             self.z_d = np.full((B, R, 2), np.nan)
+            self.lateral_sum = np.zeros(B)  # I of the integral action (m s)
             return
         envs = np.atleast_1d(np.asarray(envs))
         self.ctrl.reset_rows(envs)
@@ -134,6 +149,7 @@ class ReferencePolicy(FormationPolicyBase):
         self.tstate.E[envs] = 0.0
         self.tstate.F_hat[envs] = 0.0
         self.z_d[envs] = np.nan
+        self.lateral_sum[envs] = 0.0
 
     def physical(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
         """Physical commands ``(B, 1 + n, 2)``: ``[v, w]`` or ``[u1, u2]`` per robot.
@@ -164,11 +180,24 @@ class ReferencePolicy(FormationPolicyBase):
                 active=None if due.all() else due,
                 leader_seen=seen,
             )
+            if self.lateral_integral:
+                vd = self._integral_action(vd, leader, ref.pose, due)
             self.cmd[due] = np.concatenate([vd[:, None], fc], axis=1)[due]
         self.k += 1
         out = self.cmd.copy()
         if self.torque.any():
             out = np.where(self.torque[None, :, None], self._torque(robots, j), out)
+        return out
+
+    def _integral_action(self, vd, leader, ref_pose, due) -> np.ndarray:
+        """The leader's command with the integral action on its lateral error (see above)."""
+        e = leader[:, POSE] - ref_pose
+        th = leader[:, THETA]
+        e_lat = -np.sin(th) * e[:, 0] + np.cos(th) * e[:, 1]
+        on = due & (np.abs(e_lat) <= self.lateral_window)
+        self.lateral_sum[on] += e_lat[on] * self.cfg.T
+        out = np.array(vd, dtype=float)
+        out[:, 1] -= self.lateral_integral * self.lateral_sum
         return out
 
     def _torque(self, robots: np.ndarray, j: np.ndarray) -> np.ndarray:

@@ -175,3 +175,29 @@ def test_cli_version_and_package_metadata(capsys):
     assert capsys.readouterr().out.strip() == f"wmrf-env {wmrf_env.__version__}"
     # one version: pyproject takes it from the package
     assert importlib.metadata.version("wmrf-env") == wmrf_env.__version__
+
+
+def test_lateral_integral_action_removes_the_steady_offset():
+    import gymnasium as gym
+
+    import wmrf_env  # noqa: F401
+    from baselines.policy import ReferencePolicy
+
+    lat = {}
+    for k in (0.0, 2.0):
+        env = gym.make("wmrf_env/LeaderTracking-v1", preset="paper", episode_seconds=30.0)
+        policy = ReferencePolicy(env.unwrapped.config, lateral_integral=k)
+        env.reset(seed=0)
+        errs = []
+        for _ in range(3000):
+            s = env.unwrapped.full_state()
+            _, _, term, trunc, info = env.step(policy.act_flat(s))
+            e, th = info["tracking_error"], s[2]
+            errs.append(-np.sin(th) * e[0] + np.cos(th) * e[1])
+            if term or trunc:
+                break
+        lat[k] = np.mean(np.abs(errs[2000:]))  # the last 10 s
+    assert lat[0.0] > 0.015  # the point-mass MPC's steady lateral offset (~2 cm)
+    assert lat[2.0] < 0.3 * lat[0.0]
+    with pytest.raises(ValueError, match="lateral_integral"):
+        ReferencePolicy(env.unwrapped.config, lateral_integral=-1.0)

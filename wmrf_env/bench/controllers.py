@@ -18,6 +18,10 @@ they differ, ``atsmc``, ``compensation``, and ``limits``: the ATSMC gets the sce
   switching term (``sat`` for ``sgn``): the reference the residual-RL recipes train on;
 * ``reference_d``: paper gains; the leader MPC predicts with the centroid offset ``d``
   (``MPCConfig.include_d``), which removes the point-mass model's steady offset;
+* ``reference_integral``: paper gains plus a non-learning integral action on the leader's
+  body-frame lateral error (``ReferencePolicy(lateral_integral=2.0)``, integrating within
+  0.1 m; the gain is the best on validation seeds at unchanged effort,
+  ``benchmarks/tune_integral.py``);
 * ``reference_no_comp``: paper gains without the adaptive compensation (``F^ = 0``);
 * ``classical``: Kanayama tracking + PI velocity loops (:mod:`baselines.classical`).
 
@@ -66,6 +70,8 @@ class ReferenceOptions:
     compensation: bool = True  # the adaptive law (27) on
     limits: bool = False  # the ATSMC saturates at the scenario's u_max
     follower_mpc: MPCConfig | None = None  # the followers' MPCs, if they differ from mpc
+    lateral_integral: float = 0.0  # rad/s per m s, ReferencePolicy's integral action
+    lateral_window: float = 0.1  # m, where it integrates
 
     def __post_init__(self) -> None:
         for name in ("mpc", "atsmc", "follower_mpc"):
@@ -163,6 +169,13 @@ BUILTIN: dict[str, ControllerSpec] = {
             "reference",
             {"mpc": {"include_d": True}},
             "MPC + ATSMC, the leader MPC's prediction model includes the offset d",
+        ),
+        ControllerSpec(
+            "reference_integral",
+            "reference",
+            {"lateral_integral": 2.0},
+            "MPC + ATSMC + integral action on the leader's lateral error (gain 2, chosen on "
+            "validation seeds by benchmarks/tune_integral.py)",
         ),
         ControllerSpec(
             "reference_no_comp",
@@ -270,6 +283,8 @@ class ReferenceAgent(Agent):
             compensation=options.compensation,
             batch=batch,
             follower_mpc=options.follower_mpc,
+            lateral_integral=options.lateral_integral,
+            lateral_window=options.lateral_window,
         )
         self.n = cfg.n_followers
         self.has_estimate = options.compensation and bool(torque_mask(cfg)[0])
