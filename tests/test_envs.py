@@ -539,3 +539,12 @@ def test_v0_keeps_the_unlimited_velocity_tracked_torque():
         _, _, _, _, infos = env.step({"leader_0": np.ones(2, np.float32)})
         over.append(float(np.abs(infos["leader_0"]["applied_input"]).max()))
     assert over[0] > 100.0 and over[1] <= 64.0
+
+
+def test_unknown_keywords_are_type_errors_too_and_render_fps_is_real_time():
+    with pytest.raises(TypeError, match="bogus"):  # Python's and Gymnasium's convention
+        gym.make("wmrf_env/LeaderTracking-v1", bogus=1)
+    with pytest.raises(TypeError, match="bogus"):
+        formation_v1.parallel_env(bogus=1)
+    assert gym.make("wmrf_env/LeaderTracking-v1").unwrapped.metadata["render_fps"] == 100
+    assert formation_v1.parallel_env().metadata["render_fps"] == 10  # velocity mode, 0.1 s

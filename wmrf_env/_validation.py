@@ -99,6 +99,14 @@ def as_spd_matrix(name: str, value: Any, size: int) -> np.ndarray:
     return arr
 
 
+class UnknownKeywordError(TypeError, ValueError):
+    """An unknown keyword or config key.
+
+    A ``TypeError``, as Python and Gymnasium raise for an unexpected keyword argument, and a
+    ``ValueError``, as the package's other bad input.
+    """
+
+
 def _dataclass_of(tp: Any) -> type | None:
     """The dataclass that a field annotation names (``C`` or ``C | None``), else None."""
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
@@ -124,7 +132,7 @@ def from_mapping(cls: type, data: Mapping[str, Any], *, where: str | None = None
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ValueError(
+        raise UnknownKeywordError(
             f"unknown key(s) for {label}: {', '.join(unknown)}; "
             f"valid keys: {', '.join(sorted(names))}"
         )

@@ -37,6 +37,14 @@ def _resolve_config(config: FormationConfig | None, preset: str | None, override
     return make_config(preset, **overrides)
 
 
+def _real_time(metadata: dict[str, Any], cfg: FormationConfig) -> dict[str, Any]:
+    """An instance's ``metadata`` with ``render_fps`` = env steps per second.
+
+    A recorded video (e.g. Gymnasium's ``RecordVideo``) then plays in real time.
+    """
+    return {**metadata, "render_fps": max(1, int(round(1.0 / cfg.resolved_step_dt)))}
+
+
 def v0_defaults(kwargs: dict[str, Any]) -> dict[str, Any]:
     """Keyword arguments of a v0 env (``formation_v0``, the ``-v0`` ids).
 
@@ -265,6 +273,7 @@ class FormationParallelEnv(ParallelEnv):
         }
         self.state_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (self.task.state_dim,), np.float32)
         self.render_mode = render_mode
+        self.metadata = _real_time(self.metadata, self.config)
         self._renderer = _Renderer(self.task, render_mode, self.metadata["render_fps"])
         self.np_random, self.np_random_seed = seeding.np_random(None)
 
@@ -368,6 +377,7 @@ class _GymBase(gym.Env):
         self.action_space, self.observation_space = self._spaces(cfg)
         self.task = FormationTask(cfg, 1)
         self.render_mode = render_mode
+        self.metadata = _real_time(self.metadata, cfg)
         self._renderer = _Renderer(self.task, render_mode, self.metadata["render_fps"])
 
     def _spaces(self, cfg: FormationConfig) -> tuple[spaces.Box, spaces.Box]:
