@@ -114,7 +114,6 @@ class ReferencePolicy(FormationPolicyBase):
         atsmc = dataclasses.replace(atsmc, dt=dt)
         if not compensation:
             atsmc = dataclasses.replace(atsmc, adaptation=False)
-        self.batch = batch
         self.ctrl = ReferenceController(
             cfg.slots if cfg.n_followers else np.zeros((0, 3)),
             cfg.plant,

@@ -94,6 +94,14 @@ def test_time_limit_truncates_every_agent():
     assert all(truncs.values()) and not any(terms.values())
 
 
+def _mode_kwargs(env_id: str, mode: dict) -> dict:
+    """An action mode for ``env_id`` with the fast inner loop (no follower keys for a leader)."""
+    kw = {**mode, "inner_dt": 1e-2}
+    if "LeaderTracking" in env_id:
+        kw = {k: v for k, v in kw.items() if not k.startswith("follower")}
+    return kw
+
+
 def _episode_length(env, cap: int = 100_000) -> int:
     env.reset(seed=0)
     zero = np.zeros(env.action_space.shape, np.float32)
@@ -117,9 +125,7 @@ def test_the_registry_holds_v0_and_v1_of_both_ids():
 @pytest.mark.parametrize("env_id", [i for i in WMRF_IDS if i.endswith("-v1")])
 @pytest.mark.parametrize("mode", MODES, ids=lambda m: "-".join(m.values()) or "default")
 def test_v1_time_limit_is_episode_seconds_over_step_dt(env_id, mode):
-    kw = {**mode, "inner_dt": 1e-2}
-    if "LeaderTracking" in env_id:
-        kw = {k: v for k, v in kw.items() if not k.startswith("follower")}
+    kw = _mode_kwargs(env_id, mode)
     env = gym.make(env_id, **kw)
     cfg = env.unwrapped.config
     assert env.spec.max_episode_steps is None
@@ -512,9 +518,7 @@ def test_the_two_encodings_of_the_paper_initial_state_agree():
 @pytest.mark.parametrize("env_id", [i for i in WMRF_IDS if i.endswith("-v1")])
 @pytest.mark.parametrize("mode", MODES, ids=lambda m: "-".join(m.values()) or "default")
 def test_v1_applied_torque_never_exceeds_u_max(env_id, mode):
-    kw = {**mode, "inner_dt": 1e-2}
-    if "LeaderTracking" in env_id:
-        kw = {k: v for k, v in kw.items() if not k.startswith("follower")}
+    kw = _mode_kwargs(env_id, mode)
     env = gym.make(env_id, **kw, preset="realistic" if "Formation" in env_id else "random")
     base = env.unwrapped
     u_max = np.asarray(base.config.u_max)

@@ -16,6 +16,7 @@ Each robot block is a robot state ``[x, y, theta, x_v, v, omega]`` whose columns
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,7 +139,7 @@ def agent_actions(
     return acts
 
 
-class FormationPolicyBase:
+class FormationPolicyBase(abc.ABC):
     """What every controller that acts for all agents of a formation env shares.
 
     That is, from the env config: agent names, which robots take torques, the action scales
@@ -157,9 +158,9 @@ class FormationPolicyBase:
         self.fscale = action_scale(cfg, "follower")
         self.layout = StateLayout(self.n)
 
+    @abc.abstractmethod
     def physical(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
         """Physical commands ``(B, 1 + n, 2)`` for global states ``(B, dim)``."""
-        raise NotImplementedError
 
     def __call__(
         self, state: np.ndarray, follower_view: np.ndarray | None = None

@@ -31,10 +31,10 @@ class EpisodeBook:
 
 def _reason(info: dict[str, Any], i: int) -> str:
     """The termination reason of env ``i`` (from ``final_info`` under same-step autoreset)."""
-    if "final_info" in info and info.get("_final_info", np.zeros(0, bool))[i]:
+    if "final_info" in info and info["_final_info"][i]:
         r = info["final_info"][i].get("termination_reason", "")
     else:
-        r = info.get("termination_reason", [""] * (i + 1))[i]
+        r = info["termination_reason"][i] if "termination_reason" in info else ""
     return str(r) or "terminated"
 
 

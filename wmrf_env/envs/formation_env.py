@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from typing import Any
 
@@ -357,7 +358,7 @@ GYM_VERSION_HISTORY = """
 """
 
 
-class _GymBase(gym.Env):
+class _GymBase(gym.Env, abc.ABC):
     metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
 
     #: config fields that default differently in this view (when no ``config`` is passed)
@@ -380,21 +381,21 @@ class _GymBase(gym.Env):
         self.metadata = _real_time(self.metadata, cfg)
         self._renderer = _Renderer(self.task, render_mode, self.metadata["render_fps"])
 
+    @abc.abstractmethod
     def _spaces(self, cfg: FormationConfig) -> tuple[spaces.Box, spaces.Box]:
-        """``(action_space, observation_space)`` of this view; each env defines them."""
-        raise NotImplementedError
+        """``(action_space, observation_space)`` of this view."""
 
+    @abc.abstractmethod
     def _observation(self) -> np.ndarray:
-        """The agent's observation now; each env defines it."""
-        raise NotImplementedError
+        """The agent's observation now."""
 
+    @abc.abstractmethod
     def _reward(self, r: np.ndarray) -> float:
         """The agent's reward from the task's per-robot rewards ``r`` (1 + n,)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _info(self, reasons) -> dict:
         """The agent's info dict for termination ``reasons`` (None at reset)."""
-        raise NotImplementedError
 
     def state(self) -> np.ndarray:
         """Global state, as ``FormationParallelEnv.state()``."""

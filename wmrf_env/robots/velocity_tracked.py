@@ -44,10 +44,6 @@ class VelocityTrackedRobot(RobotModel):
     drives its anti-windup.
     """
 
-    def _limit(self) -> np.ndarray | None:
-        s = self.settings
-        return np.asarray(s.u_max, dtype=float) if s.limit_tracked_torque else None
-
     name = "velocity_tracked"
     command = "velocity"
     inner_loop = True
@@ -56,6 +52,8 @@ class VelocityTrackedRobot(RobotModel):
     def __init__(self, settings: RobotSettings) -> None:
         super().__init__(settings)
         self.loop = ATSMC(settings.nominal.inertia_diag, settings.loop)
+        # the plant's actuator limit (N), fixed per model: computed once, not every step
+        self.limit = np.asarray(settings.u_max, float) if settings.limit_tracked_torque else None
 
     @property
     def scale(self) -> ActionScale:
@@ -101,7 +99,7 @@ class VelocityTrackedRobot(RobotModel):
                 plant_row(plant, 0),
                 _Row(disturbance, 0),
                 torque_offset=None if torque_offset is None else torque_offset[0],
-                actuator_limit=self._limit(),
+                actuator_limit=self.limit,
                 log=log,
             )
             new_robot = out.robot[None]
@@ -119,7 +117,7 @@ class VelocityTrackedRobot(RobotModel):
             plant,
             disturbance,
             torque_offset=torque_offset,
-            actuator_limit=self._limit(),
+            actuator_limit=self.limit,
             log=log,
         )
         new_aux = TrackerState(out.ctrl.E, out.ctrl.F_hat, out.z_d, out.vd_prev)
