@@ -794,8 +794,11 @@ class BatchedMPC:
         return cmd, moved
 
 
-def leader_linearisation(ref_pose, ref_vel, d: float, include_d: bool):
-    """``A``, ``B``, ``w`` of the leader's error dynamics at the reference, batched (Q, ...)."""
+def leader_linearisation(ref_pose, ref_vel, d, include_d: bool):
+    """``A``, ``B``, ``w`` of the leader's error dynamics at the reference, batched (Q, ...).
+
+    ``d`` is a float, or one value per row (Q,).
+    """
     th, vr, wr = ref_pose[..., 2], ref_vel[..., 0], ref_vel[..., 1]
     c, s = np.cos(th), np.sin(th)
     shape = th.shape
@@ -807,7 +810,7 @@ def leader_linearisation(ref_pose, ref_vel, d: float, include_d: bool):
     B[..., 0, 0] = c
     B[..., 1, 0] = s
     B[..., 2, 1] = 1.0
-    if include_d and d != 0.0:
+    if include_d and np.any(np.asarray(d) != 0.0):
         A[..., 0, 2] -= d * wr * c
         A[..., 1, 2] -= d * wr * s
         B[..., 0, 1], B[..., 1, 1] = -d * s, d * c
@@ -836,7 +839,9 @@ class BatchedLeaderMPC(BatchedMPC):
     def __init__(self, config: MPCConfig | None = None, batch: int = 1) -> None:
         super().__init__(config, batch)
 
-    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0, active=None) -> np.ndarray:
+    def __call__(
+        self, pose, ref_pose, ref_vel, d: float | np.ndarray = 0.0, active=None
+    ) -> np.ndarray:
         """Commands ``[v_d, w_d]`` (batch, 2) from poses (batch, 3) and references.
 
         ``active`` (batch,) bool: re-plan only those leaders (others keep their command).
@@ -998,7 +1003,9 @@ class LeaderMPC(_SingleQP, BatchedLeaderMPC):
     def __init__(self, config: MPCConfig | None = None) -> None:
         super().__init__(config, 1)
 
-    def __call__(self, pose, ref_pose, ref_vel, d: float = 0.0, active=None) -> np.ndarray:
+    def __call__(
+        self, pose, ref_pose, ref_vel, d: float | np.ndarray = 0.0, active=None
+    ) -> np.ndarray:
         return super().__call__(pose, ref_pose, ref_vel, d, active)[0]
 
 

@@ -124,6 +124,9 @@ class ReferencePolicy(FormationPolicyBase):
             batch=batch,
         )
         self._bind(cfg, batch)
+        #: (B,) the leader MPC's ``d`` (``include_d``) per env; None: the model's. Setting it
+        #: to the plant's true ``d`` gives a privileged, non-deployable bound.
+        self.leader_d: np.ndarray | None = None
         self.decimation = int(round(cfg.T / dt))
         self.atsmc = ATSMC(cfg.plant.inertia_diag, atsmc)
         self.reset()
@@ -139,6 +142,9 @@ class ReferencePolicy(FormationPolicyBase):
             self.tstate = self.atsmc.initial_state((B, R))
             self.z_d = np.full((B, R, 2), np.nan)
             self.lateral_sum = np.zeros(B)  # I of the integral action (m s)
+            self.velocity_offset = np.zeros((B, R, 2))  # added to torque robots' v^d
+            self.s = np.zeros((B, R, 2))  # the ATSMC's latest sliding variable
+            self.vd = np.zeros((B, R, 2))  # the latest (ramped, offset) velocity command
             return
         envs = np.atleast_1d(np.asarray(envs))
         self.ctrl.reset_rows(envs)
@@ -149,6 +155,9 @@ class ReferencePolicy(FormationPolicyBase):
         self.tstate.F_hat[envs] = 0.0
         self.z_d[envs] = np.nan
         self.lateral_sum[envs] = 0.0
+        self.velocity_offset[envs] = 0.0
+        self.s[envs] = 0.0
+        self.vd[envs] = 0.0
 
     def physical(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
         """Physical commands ``(B, 1 + n, 2)``: ``[v, w]`` or ``[u1, u2]`` per robot.
@@ -178,6 +187,7 @@ class ReferencePolicy(FormationPolicyBase):
                 ref,
                 active=None if due.all() else due,
                 leader_seen=seen,
+                leader_d=self.leader_d,
             )
             if self.lateral_integral:
                 vd = self._integral_action(vd, leader, ref.pose, due)
@@ -200,14 +210,21 @@ class ReferencePolicy(FormationPolicyBase):
         return out
 
     def _torque(self, robots: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """ATSMC (26) at step ``dt`` on the MPC command ramped over the period (eq. (20))."""
+        """ATSMC (26) at step ``dt`` on the MPC command ramped over the period (eq. (20)).
+
+        ``velocity_offset`` (physical, per robot) is added to the ramped command: the
+        velocity-level channel of a residual (:mod:`wmrf_env.residual`) enters here, before
+        the ATSMC. Zero by default.
+        """
         T, dt = self.cfg.T, self.dt
         slope, vd = ramp(self.cmd_prev, self.cmd, T, (j * dt)[:, None, None])  # eq. (20)
+        vd = vd + self.velocity_offset
         z = robots[..., Z]
         out, self.tstate = self.atsmc.control(
             self.tstate, z - self.z_d, robots[..., VEL] - vd, slope
         )
         self.z_d = self.z_d + vd * dt + 0.5 * slope * dt * dt
+        self.s, self.vd = out.s, vd
         return out.u
 
 

@@ -113,6 +113,7 @@ class ReferenceController:
         ref: ReferenceSample,
         active: np.ndarray | None = None,
         leader_seen: tuple[np.ndarray, np.ndarray] | None = None,
+        leader_d: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """One outer step: ``(v_l^d(k), follower commands)`` from the measured poses.
 
@@ -121,13 +122,16 @@ class ReferenceController:
         re-plans only those formations (the others return their previous commands).
         ``leader_seen`` ``(pose, vel)`` is the leader as the followers receive it (e.g. over
         a delayed link); by default the followers see ``leader_pose`` and ``leader_vel``.
+        ``leader_d`` (B,) replaces the model's ``d`` in the leader MPC (``include_d``), e.g.
+        the plant's true value for a privileged, non-deployable bound.
         """
         single = np.ndim(leader_pose) == 1
         B, n, d = self.batch, self.n, self.model.d
         lp = np.asarray(leader_pose, dtype=float).reshape(B, 3)
         lv = np.asarray(leader_vel, dtype=float).reshape(B, 2)
+        dl = d if leader_d is None else np.asarray(leader_d, dtype=float).reshape(B)
         vd = self.leader_mpc(
-            lp, np.reshape(ref.pose, (B, 3)), np.reshape(ref.vel, (B, 2)), d, active=active
+            lp, np.reshape(ref.pose, (B, 3)), np.reshape(ref.vel, (B, 2)), dl, active=active
         )
         if n:
             assert self.follower_mpc is not None  # built whenever there are followers

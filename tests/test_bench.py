@@ -273,11 +273,11 @@ def test_bad_input_fails_at_once(kwargs, match):
 
 def test_unreadable_model_files(tmp_path):
     run = tmp_path / "run"
-    (run / "best").mkdir(parents=True)
+    (run / "final").mkdir(parents=True)
     with pytest.raises(ValueError, match="unreadable model, missing .*config.json"):
         bc.resolve_controller(str(run))
     (run / "config.json").write_text("{not json")
-    (run / "best" / "model.zip").write_bytes(b"garbage")
+    (run / "final" / "model.zip").write_bytes(b"garbage")
     with pytest.raises(ValueError, match="unreadable .*config.json"):
         bc.resolve_controller(str(run))
     (run / "config.json").write_text(json.dumps({"algo": "ppo"}))
@@ -618,8 +618,8 @@ def test_a_model_trained_with_another_leader_is_refused(tmp_path):
     import zipfile
 
     run = tmp_path / "run"
-    (run / "best").mkdir(parents=True)
-    with zipfile.ZipFile(run / "best" / "model.zip", "w") as z:
+    (run / "final").mkdir(parents=True)
+    with zipfile.ZipFile(run / "final" / "model.zip", "w") as z:
         z.writestr("data", "{}")
     cfg = {"algo": "ppo", "env": {"preset": "random", "leader_action": "velocity"}}
     (run / "config.json").write_text(json.dumps(cfg))

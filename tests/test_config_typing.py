@@ -46,6 +46,7 @@ def test_mode_strings_are_literal_types():
     assert typing.get_args(typing.get_type_hints(ResidualConfig)["level"]) == (
         "torque",
         "velocity",
+        "both",
     )
     with pytest.raises(ValueError, match="leader_action"):
         make_config(leader_action="thrust")

@@ -170,18 +170,28 @@ def test_train_save_load_resume_eval_smoke(tmp_path, algo):
     ctrl = load_controller(tmp_path)
     assert ctrl.obs_stats.mean.shape == ctrl.model.observation_space.shape
     res = evaluate(cfg2, [ctrl], [11, 12], 1.0)
-    assert set(res["controllers"]) == {"reference", "reference_no_compensation", ctrl.name}
+    from training.comparators import COMPARATORS
+
+    assert set(res["controllers"]) == set(COMPARATORS) | {ctrl.name}
     for e in res["controllers"].values():
-        assert np.isfinite(e["effort"]["mean"])
+        assert np.isfinite(e["effort"]["mean"]) and e["rmse"]["n"] == 2
+    run = res["controllers"][ctrl.name]
+    assert set(run["rmse_change_vs"]) == set(COMPARATORS)
+    assert res["best_deployable"] in COMPARATORS
+    assert not COMPARATORS[res["best_deployable"]].privileged
+    with pytest.raises(ValueError, match="overlap training/validation seeds: \\[1\\]"):
+        evaluate(cfg2, [ctrl], [1, 12], 1.0)  # seed 1 is training env 1's (seed 0 * 1000 + 1)
     from wmrf_env.cli import main
 
     out = tmp_path / "eval"
-    rc = main(
-        ["eval", "--runs", str(tmp_path), "--seeds", "11:13", "--seconds", "1", "--out", str(out)]
-    )
+    args = ["eval", "--runs", str(tmp_path), "--seeds", "11:13", "--seconds", "1"]
+    rc = main(args + ["--out", str(out), "--comparators", "reference,reference_integral"])
     assert rc == 0
     saved = json.loads((out / "eval.json").read_text())
     assert saved["seeds"] == [11, 12] and (out / "eval.md").is_file()
+    assert set(saved["controllers"]) == {"reference", "reference_integral", ctrl.name}
+    assert (out / "learning_curves.png").is_file()
+    assert main(args + ["--out", str(out), "--comparators", "nope"]) == 2
     assert main(["eval", "--runs", str(tmp_path), "--seeds", "7:9", "--out", str(out)]) == 2
 
 

@@ -54,7 +54,7 @@ class TrainConfig:
     eval_every: int = 50_000
     """Steps between evaluations on the validation seeds (best model kept)."""
     val_seeds: tuple = (900_000, 900_001, 900_002, 900_003, 900_004)
-    """Validation disturbance seeds (never used for training or the final test)."""
+    """Validation disturbance seeds (never used for training or the final test; checked)."""
     eval_seconds: float = 20.0
     """Episode length of the validation episodes (s)."""
     learning_rate: float = 3e-4
@@ -103,8 +103,17 @@ class TrainConfig:
             raise TypeError(
                 f"residual must be a ResidualConfig or a mapping, got {self.residual!r}"
             )
+        overlap = set(self.train_seeds()) & set(self.val_seeds)
+        if overlap:
+            raise ValueError(
+                f"val_seeds overlap the training envs' seeds (seed*1000 + i): {sorted(overlap)}"
+            )
         # the env config is validated here, before anything runs
         self.env_config()
+
+    def train_seeds(self) -> tuple[int, ...]:
+        """The seeds of the training envs' generators (env i: ``seed * 1000 + i``)."""
+        return tuple(self.seed * 1000 + i for i in range(self.num_envs))
 
     def env_config(self):
         kw = dict(self.env)

@@ -6,7 +6,8 @@ deterministic actions, for ``seconds`` of simulated time. Per episode:
 * ``rmse``: ``sqrt(mean_t(e_x^2 + e_y^2))`` of the leader's position error (m) over
   ``t >= skip_seconds`` (5 s: after the initial transient, as the paper's claims);
 * ``effort``: ``mean_t(u1^2 + u2^2)`` of the applied generalised inputs (N^2);
-* ``saturated``: some applied input reached 99.9 % of the actuator limit ``u_max``;
+* ``saturated``: some applied input reached 99.9 % of the actuator limit ``u_max`` inside
+  the evaluated window (``t >= skip_seconds``);
 * ``failed``: the episode terminated (diverged) before ``seconds``; its ``rmse`` is then at
   least the env's termination threshold ``max_tracking_error`` (a failure never scores
   better than tracking).
@@ -39,10 +40,14 @@ class Controller:
     model: Any = None  # an SB3 model, or None for the reference alone
     obs_stats: ObsStats | None = None  # the training VecNormalize's statistics, if used
     mode: Mode = "residual"  # "residual" or "pure"
+    #: privileged (not deployable) knowledge: "disturbance" (the torque residual is the true
+    #: disturbance of the previous step), "d" (the leader MPC predicts with the true d)
+    privileged: tuple[str, ...] = ()
+    seeds: tuple[int, ...] = ()  # the generator seeds its training drew from (for checks)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         if self.model is None:
-            return np.zeros((obs.shape[0], 2))
+            return np.zeros((obs.shape[0], self.residual.action_dim))
         if self.obs_stats is not None:
             obs = self.obs_stats.normalize(obs)
         a, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
@@ -65,6 +70,9 @@ def run_episodes(
     else:
         rv = ResidualVectorEnv(B, residual, view="leader", config=cfg)
         obs, _ = rv.reset(seed=list(seeds))
+        if "d" in ctrl.privileged:
+            true_d = np.broadcast_to(rv.base.task.engine.leader_d(), (B, 1))[:, 0]
+            rv.core.policy.leader_d = np.array(true_d, dtype=float)
         step = rv.step
     u_max = np.asarray(cfg.u_max)
     se = np.zeros(B)
@@ -73,8 +81,11 @@ def run_episodes(
     sat = np.zeros(B, dtype=bool)
     skip = int(round(min(skip_seconds, 0.5 * seconds) / cfg.resolved_step_dt))
 
+    last_f = np.zeros((B, 2))
+
     def record(k: int, info: dict, alive: np.ndarray) -> None:
         nonlocal se, eff, n, sat
+        last_f[:] = info["disturbance"]
         e = info["tracking_error"]
         u = info["applied_input"]
         if "final_info" in info:  # same-step autoreset: the finished episode's last step
@@ -84,10 +95,14 @@ def run_episodes(
         counted = alive & (k >= skip)
         se += counted * (e[:, 0] ** 2 + e[:, 1] ** 2)
         eff += counted * np.sum(u**2, axis=1)
-        sat |= alive & np.any(np.abs(u) >= 0.999 * u_max, axis=1)
+        sat |= counted & np.any(np.abs(u) >= 0.999 * u_max, axis=1)
         n += counted
 
-    failed = run_batch(step, lambda k, o: ctrl.act(o), obs, B, cfg.max_steps, record).failed
+    if "disturbance" in ctrl.privileged:  # a bound on what a torque correction can add
+        act = lambda k, o: last_f / u_max
+    else:
+        act = lambda k, o: ctrl.act(o)
+    failed = run_batch(step, act, obs, B, cfg.max_steps, record).failed
     rmse = np.sqrt(se / np.maximum(n, 1))
     rmse = np.where(failed, np.maximum(rmse, cfg.max_tracking_error), rmse)
     return {

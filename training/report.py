@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from training.comparators import COMPARATORS
 from training.config import TrainConfig, load_config
 from training.evaluate import Controller, bootstrap_ci, run_episodes, summarize
 from wmrf_env._io import atomic_write_text
@@ -26,153 +26,242 @@ def paired_ci(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
     return {"mean": float(np.mean(d)), "ci95": [lo, hi]}
 
 
+EVAL_SEEDS = tuple(range(3_000_000, 3_000_030))  # the fixed evaluation set
+EVAL_SECONDS = 40.0
+
+
+def check_disjoint(seeds, runs: list[Controller], val_seeds=()) -> None:
+    """Fail if an evaluation seed is a training or validation seed of any run."""
+    used = set(int(s) for s in val_seeds)
+    for c in runs:
+        used |= set(c.seeds)
+    overlap = sorted(used & set(int(s) for s in seeds))
+    if overlap:
+        raise ValueError(
+            f"evaluation seeds overlap training/validation seeds: {overlap[:10]}"
+            + (" ..." if len(overlap) > 10 else "")
+        )
+
+
 def evaluate(
     cfg: TrainConfig,
     runs: list[Controller],
     seeds: list[int],
     seconds: float,
-    retune: bool = False,
+    comparators: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
+    """Every comparator and every run on ``seeds``; paired changes vs the best deployable.
+
+    All seeds count in every headline number; ``saturating_seeds`` (where ``reference``
+    reaches the actuator limit inside the evaluated window) are also reported by class.
+    """
+    check_disjoint(seeds, runs, cfg.val_seeds)
     env_cfg = cfg.env_config()
     base = cfg.residual_config()
+    names = comparators or tuple(COMPARATORS)
     ctrls = [
-        Controller("reference", base),
-        Controller("reference_no_compensation", dataclasses.replace(base, compensation=False)),
+        Controller(n, COMPARATORS[n].residual(base), privileged=COMPARATORS[n].privileged)
+        for n in names
     ]
-    tuned = None
-    if retune:
-        from training.retune import retune as do_retune
-        from training.retune import retuned_config
-
-        tuned = do_retune(env_cfg, base, cfg.val_seeds, cfg.eval_seconds)
-        ctrls.append(Controller("reference_retuned", retuned_config(base, tuned["best"])))
     ctrls += runs
     raw = {c.name: run_episodes(c, env_cfg, seeds, seconds) for c in ctrls}
-    sat = raw["reference"]["saturated"]  # physics-limited seeds, by the paper-gain reference
+    ref = raw["reference"] if "reference" in raw else raw[names[0]]
+    sat = ref["saturated"]
+    deploy = [n for n in names if not COMPARATORS[n].privileged]
+    best = min(deploy, key=lambda n: float(np.mean(raw[n]["rmse"])))
+    priv = [n for n in names if COMPARATORS[n].privileged]
     out: dict[str, Any] = {
-        "seeds": seeds,
+        "seeds": list(seeds),
         "seconds": seconds,
         "saturating_seeds": [s for s, f in zip(seeds, sat) if f],
-        "retune": tuned,
+        "best_deployable": best,
         "controllers": {},
     }
-    ref = raw["reference"]
     for name, r in raw.items():
-        entry = {
+        comp = COMPARATORS.get(name)
+        entry: dict[str, Any] = {
+            "kind": "privileged" if comp and comp.privileged else "comparator" if comp else "run",
+            "description": comp.description if comp else name,
+            "rmse": summarize(r["rmse"]),
             "rmse_non_saturating": summarize(r["rmse"][~sat]),
             "rmse_saturating": summarize(r["rmse"][sat]),
             "effort": summarize(r["effort"]),
             "failures": int(r["failed"].sum()),
             "per_seed": {k: v.tolist() for k, v in r.items()},
         }
-        if name != "reference" and (~sat).any():
-            entry["rmse_change_vs_reference_non_saturating"] = paired_ci(
-                r["rmse"][~sat], ref["rmse"][~sat]
+        if name != best:
+            entry["rmse_change_vs_best"] = paired_ci(r["rmse"], raw[best]["rmse"])
+            entry["effort_ratio_vs_best"] = float(
+                np.mean(r["effort"]) / np.mean(raw[best]["effort"])
             )
-            entry["effort_change_vs_reference"] = paired_ci(r["effort"], ref["effort"])
+        if comp is None:
+            entry["rmse_change_vs"] = {
+                n: paired_ci(r["rmse"], raw[n]["rmse"]) for n in names if n != name
+            }
+            if priv:
+                b, p, x = (float(np.mean(raw[k]["rmse"])) for k in (best, priv[0], name))
+                entry["headroom_captured"] = (b - x) / (b - p) if b != p else None
         out["controllers"][name] = entry
-    if "reference_retuned" in raw:
-        rt = raw["reference_retuned"]
-        for name in [c.name for c in runs]:
-            if (~sat).any():
-                out["controllers"][name]["rmse_change_vs_retuned_non_saturating"] = paired_ci(
-                    raw[name]["rmse"][~sat], rt["rmse"][~sat]
-                )
     return out
 
 
 def markdown(res: dict[str, Any]) -> str:
-    f = lambda s: f"{s['mean']:.4f} [{s['ci95'][0]:.4f}, {s['ci95'][1]:.4f}]" if s["n"] else "-"
+    mm = lambda s: (
+        f"{1000 * s['mean']:.3f} [{1000 * s['ci95'][0]:.3f}, {1000 * s['ci95'][1]:.3f}]"
+        if s["n"]
+        else "-"
+    )
+    pct = lambda ch: (
+        f"{100 * ch['mean']:+.1f}% [{100 * ch['ci95'][0]:+.1f}, {100 * ch['ci95'][1]:+.1f}]"
+    )
+    best = res["best_deployable"]
     lines = [
-        f"# Evaluation on {len(res['seeds'])} held-out seeds, {res['seconds']:g} s episodes",
+        f"# Evaluation on {len(res['seeds'])} seeds ({res['seeds'][0]}...), "
+        f"{res['seconds']:g} s episodes, leader RMSE after 5 s",
         "",
-        f"Saturating seeds (the paper-gain reference hits the actuator limit): "
-        f"{len(res['saturating_seeds'])}.",
+        f"Best deployable comparator: `{best}`. Seeds where `reference` reaches the actuator "
+        f"limit after 5 s: {len(res['saturating_seeds'])} (all seeds count in every column; "
+        "the last two split them).",
         "",
-        "| controller | leader RMSE (m), non-saturating [95% CI] | RMSE, saturating | "
-        "effort (N^2) | change vs reference (non-sat.) | failures |",
-        "|---|---|---|---|---|---|",
+        "| controller | kind | RMSE (mm), all seeds [95% CI] | change vs best (paired) | "
+        "effort (N^2) | effort / best | failures | RMSE non-sat. | RMSE sat. |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, e in res["controllers"].items():
-        ch = e.get("rmse_change_vs_reference_non_saturating")
-        chs = (
-            f"{100 * ch['mean']:+.1f}% [{100 * ch['ci95'][0]:+.1f}, {100 * ch['ci95'][1]:+.1f}]"
-            if ch
-            else "-"
-        )
+        ch = e.get("rmse_change_vs_best")
         lines.append(
-            f"| {name} | {f(e['rmse_non_saturating'])} | {f(e['rmse_saturating'])} | "
-            f"{e['effort']['mean']:.1f} | {chs} | {e['failures']} |"
+            f"| {name} | {e['kind']} | {mm(e['rmse'])} | {pct(ch) if ch else '-'} | "
+            f"{e['effort']['mean']:.2f} | {e.get('effort_ratio_vs_best', 1.0):.3f} | "
+            f"{e['failures']} | {mm(e['rmse_non_saturating'])} | {mm(e['rmse_saturating'])} |"
         )
-    extra = [
-        (n, e["rmse_change_vs_retuned_non_saturating"])
-        for n, e in res["controllers"].items()
-        if "rmse_change_vs_retuned_non_saturating" in e
-    ]
-    if extra:
-        lines += ["", "| run | RMSE change vs retuned reference (non-sat.) [95% CI] |", "|---|---|"]
-        for n, ch in extra:
-            lines.append(
-                f"| {n} | {100 * ch['mean']:+.1f}% "
-                f"[{100 * ch['ci95'][0]:+.1f}, {100 * ch['ci95'][1]:+.1f}] |"
-            )
-    if res.get("retune"):
-        b = res["retune"]["best"]
+    runs = [(n, e) for n, e in res["controllers"].items() if e["kind"] == "run"]
+    if runs:
+        comps = list(runs[0][1]["rmse_change_vs"])
         lines += [
             "",
-            f"Retuned reference (validation seeds): Q={b['Q']}, mu={b['mu']}, "
-            f"boundary layer={b['boundary_layer']}.",
+            "Paired RMSE change of each run vs each comparator [95% CI]:",
+            "",
+            "| run | " + " | ".join(comps) + " | headroom captured |",
+            "|---|" + "---|" * (len(comps) + 1),
         ]
+        for n, e in runs:
+            hc = e.get("headroom_captured")
+            lines.append(
+                f"| {n} | "
+                + " | ".join(pct(e["rmse_change_vs"][c]) for c in comps)
+                + f" | {'-' if hc is None else f'{100 * hc:.0f}%'} |"
+            )
     return "\n".join(lines) + "\n"
 
 
-def plot(res: dict[str, Any], path: Path) -> None:
+def _pyplot():
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
+        return None
+    return plt
+
+
+def plot(res: dict[str, Any], path: Path) -> None:
+    """Bars: mean leader RMSE (mm, log axis) over all seeds with 95 % CIs, per controller."""
+    plt = _pyplot()
+    if plt is None:
         return
     names = list(res["controllers"])
-    m = [res["controllers"][n]["rmse_non_saturating"]["mean"] for n in names]
-    ci = [res["controllers"][n]["rmse_non_saturating"]["ci95"] for n in names]
-    if not np.all(np.isfinite(m)):  # e.g. every seed saturates: nothing to draw
+    m = np.array([1000 * res["controllers"][n]["rmse"]["mean"] for n in names])
+    ci = np.array([[1000 * c for c in res["controllers"][n]["rmse"]["ci95"]] for n in names])
+    if not np.all(np.isfinite(m)) or np.any(m <= 0):
         return
-    err = np.array([[mm - c[0] for mm, c in zip(m, ci)], [c[1] - mm for mm, c in zip(m, ci)]])
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.bar(range(len(names)), m, yerr=err, capsize=4, color="C0")
-    ax.set_xticks(range(len(names)), names, rotation=20, ha="right", fontsize=8)
-    vals = np.asarray(m, dtype=float)
-    if np.all(np.isfinite(vals)) and np.all(vals > 0):
-        ax.set_yscale("log")  # a diverged controller (5 m) next to ~0.02 m ones
-    ax.set_ylabel("leader RMSE (m), non-saturating")
-    ax.set_title("held-out seeds, mean and 95% bootstrap CI")
-    ax.grid(axis="y", alpha=0.3)
+    colors = {"comparator": "C0", "privileged": "C7", "run": "C2"}
+    kinds = [res["controllers"][n]["kind"] for n in names]
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    ax.bar(
+        range(len(names)),
+        m,
+        yerr=np.abs(np.stack([m - ci[:, 0], ci[:, 1] - m])),
+        capsize=3,
+        color=[colors[k] for k in kinds],
+    )
+    ax.set_xticks(range(len(names)), names, rotation=25, ha="right", fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("leader RMSE after 5 s (mm)")
+    ax.set_title(
+        f"{len(res['seeds'])} evaluation seeds: mean and 95% CI "
+        "(blue: comparators, grey: privileged, green: trained runs)",
+        fontsize=9,
+    )
+    ax.grid(axis="y", which="both", alpha=0.3)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
+
+
+def learning_curves(run_dirs: list[Path], path: Path, reference: float | None = None) -> bool:
+    """Validation RMSE vs env steps per run (``summary.json`` or the checkpoint's history)."""
+    plt = _pyplot()
+    if plt is None:
+        return False
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    drawn = False
+    for run in run_dirs:
+        hist = None
+        for f in (run / "summary.json", run / "checkpoint" / "state.json"):
+            if f.is_file():
+                hist = json.loads(f.read_text()).get("history")
+                break
+        if not hist:
+            continue
+        steps = [h["step"] for h in hist]
+        ax.plot(steps, [1000 * h["val_rmse"] for h in hist], marker=".", label=run.name)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return False
+    if reference is not None:
+        ax.axhline(1000 * reference, color="k", ls="--", lw=1, label="base, zero residual")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("validation leader RMSE (mm)")
+    ax.set_title("learning curves: validation seeds, full-length episodes", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return True
 
 
 def evaluate_cli(args) -> int:
     from training.train import load_controller
 
-    seeds = parse_seeds(args.seeds)
-    runs = [load_controller(r) for r in args.runs] + [load_controller(r) for r in args.pure]
-    if args.runs or args.pure:
-        first = Path((args.runs or args.pure)[0])
+    seeds = parse_seeds(args.seeds) if args.seeds else list(EVAL_SEEDS)
+    from training import models
+
+    resolve = lambda r: (
+        str(models.path(r)) if r in models.available() and not Path(r).exists() else r
+    )
+    args.runs = [resolve(r) for r in args.runs]
+    args.pure = [resolve(r) for r in args.pure]
+    paths = list(args.runs) + list(args.pure)
+    runs = [load_controller(r, args.which) for r in paths]
+    if paths:
+        first = Path(args.runs[0] if args.runs else args.pure[0])
         cfg = load_config(str(first / "config.json"))
-        if cfg.mode == "pure" and args.runs:
-            cfg = load_config(str(Path(args.runs[0]) / "config.json"))
     else:
         cfg = load_config(args.config)
-    val = set(cfg.val_seeds)
-    if val & set(seeds):
-        raise ValueError(f"held-out seeds overlap the validation seeds: {sorted(val & set(seeds))}")
-    res = evaluate(cfg, runs, seeds, args.seconds, retune=args.retune)
+    comps = None
+    if args.comparators:
+        comps = tuple(c.strip() for c in args.comparators.split(",") if c.strip())
+        unknown = [c for c in comps if c not in COMPARATORS]
+        if unknown:
+            raise ValueError(f"unknown comparators {unknown}; choose from {list(COMPARATORS)}")
+    res = evaluate(cfg, runs, seeds, args.seconds, comparators=comps)
     out = Path(args.out)
     atomic_write_text(out / "eval.json", json.dumps(res, indent=2))
     md = markdown(res)
     atomic_write_text(out / "eval.md", md)
     plot(res, out / "eval.png")
+    if paths:
+        learning_curves([Path(p) for p in paths], out / "learning_curves.png")
     print(md)
     return 0

@@ -214,7 +214,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log=print) -> dict[str, Any
     return summary
 
 
-def load_controller(run_dir: str | Path, which: str = "best") -> Controller:
+def load_controller(run_dir: str | Path, which: str = "final") -> Controller:
     """A trained run as a :class:`Controller` (model + normalisation + its residual setup)."""
     _require_sb3()
     from stable_baselines3 import PPO, SAC, TD3
@@ -233,4 +233,11 @@ def load_controller(run_dir: str | Path, which: str = "best") -> Controller:
     cls = algos[cfg.algo]
     model = cls.load(folder / "model.zip", device="cpu")
     stats = find_obs_stats(folder)
-    return Controller(f"{cfg.mode}:{run.name}", cfg.residual_config(), model, stats, cfg.mode)
+    return Controller(
+        f"{cfg.mode}:{run.name}",
+        cfg.residual_config(),
+        model,
+        stats,
+        cfg.mode,
+        seeds=cfg.train_seeds() + cfg.val_seeds,
+    )

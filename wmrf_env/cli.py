@@ -182,7 +182,6 @@ HELP = {
     "variants": "comma-separated sensitivity variants (default: all); 'paper' always runs",
     "set": "override a config field (JSON value; dotted keys for nested fields)",
     "resume": "continue from out_dir/checkpoint (losing at most one interval)",
-    "retune": "add the reference retuned on the validation seeds (grid)",
 }
 
 
@@ -204,11 +203,31 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--resume", action="store_true", help=HELP["resume"])
     pt.set_defaults(func=cmd_train)
     pe = sub.add_parser("eval", help="evaluate trained runs against the reference")
-    pe.add_argument("--runs", nargs="*", default=[], help="residual training run folders")
+    pe.add_argument(
+        "--runs",
+        nargs="*",
+        default=[],
+        help="residual training run folders or shipped model names (training.models)",
+    )
     pe.add_argument("--pure", nargs="*", default=[], help="pure-RL training run folders")
-    pe.add_argument("--seeds", default="2000:2030", help="held-out seeds, e.g. 2000:2030")
+    pe.add_argument(
+        "--seeds",
+        default=None,
+        help="evaluation seeds, e.g. 3000000:3000030 (default: the fixed evaluation set "
+        "3000000-3000029, disjoint from every training and validation seed, checked)",
+    )
+    pe.add_argument(
+        "--which",
+        default="final",
+        choices=("final", "best", "checkpoint"),
+        help="the model folder of each run that acts (default: final)",
+    )
+    pe.add_argument(
+        "--comparators",
+        default=None,
+        help="comma-separated comparators (training.comparators; default: all)",
+    )
     pe.add_argument("--seconds", type=float, default=40.0, help="episode length (s)")
-    pe.add_argument("--retune", action="store_true", help=HELP["retune"])
     pe.add_argument(
         "--config", default=None, help="training config for env/residual setup when no run is given"
     )

@@ -22,12 +22,19 @@ they differ, ``atsmc``, ``compensation``, and ``limits``: the ATSMC gets the sce
   body-frame lateral error (``ReferencePolicy(lateral_integral=2.0)``, integrating within
   0.1 m; the gain is the best on validation seeds at unchanged effort,
   ``benchmarks/tune_integral.py``);
+* ``reference_tuned``, ``reference_d_tuned``, ``reference_d_integral_tuned``:
+  ``reference_smooth`` (plus ``include_d``, plus the integral action) retuned on the
+  validation seeds of the residual-RL recipe under an effort constraint (effort at most
+  1.05x the base's; ``training/retune.py``, ``benchmarks/tune_reference.py``):
+  ``Q = diag(10, 10, 1)``, ``mu = 30000``; the last is the base of the residual recipe
+  ``residual_leader_v1.json``;
 * ``reference_no_comp``: paper gains without the adaptive compensation (``F^ = 0``);
 * ``classical``: Kanayama tracking + PI velocity loops (:mod:`baselines.classical`).
 
 Any other name is read as the path of a training run of ``wmrf train`` (a folder with
-``config.json`` and ``best/model.zip``), optionally ``label=path``; its leader policy acts
-(residual on the reference, or pure) and the followers use the reference.
+``config.json`` and ``final/model.zip``, the last checkpoint of the run), optionally
+``label=path``; its leader policy acts (residual on the reference with any channel, or pure)
+and the followers use the reference.
 
 Adding a controller: an :class:`Agent` subclass registered in :data:`AGENTS` under a new
 ``kind``, and a ``ControllerSpec`` of that kind in :data:`BUILTIN` (see ``docs/benchmark.md``).
@@ -50,12 +57,14 @@ import numpy as np
 from baselines.classical import ClassicalConfig, ClassicalPolicy
 from baselines.mpc import MPCConfig
 from baselines.policy import ReferencePolicy
+from training import models as shipped_models
 from training.config import TrainConfig
 from training.stats_io import STATS_FILE
 from wmrf_env._validation import from_mapping
 from wmrf_env.bench.suites import COMMON
 from wmrf_env.config import make_config
-from wmrf_env.interface import LEADER_OBS, residual_action, torque_mask
+from wmrf_env.interface import LEADER_OBS, torque_mask
+from wmrf_env.residual import ResidualController
 from wmrf_env.robots.atsmc import ATSMCConfig
 
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
@@ -92,7 +101,7 @@ class ModelOptions:
     """A trained run of ``wmrf train``: its folder and the checkpoint that acts."""
 
     path: str
-    which: Checkpoint = "best"
+    which: Checkpoint = "final"
 
     def __post_init__(self) -> None:
         if self.which not in CHECKPOINTS:
@@ -177,6 +186,34 @@ BUILTIN: dict[str, ControllerSpec] = {
             "MPC + ATSMC + integral action on the leader's lateral error (gain 2, chosen on "
             "validation seeds by benchmarks/tune_integral.py)",
         ),
+        *(
+            ControllerSpec(
+                name,
+                "reference",
+                {
+                    "mpc": {"include_d": d, "Q": (10.0, 10.0, 1.0)},
+                    "atsmc": {
+                        "anti_windup": "projection",
+                        "boundary_layer": 0.05,
+                        "mu": (30000.0, 30000.0),
+                    },
+                    "limits": True,
+                    "lateral_integral": k_i,
+                },
+                f"{base} retuned under an effort constraint (Q = diag(10, 10, 1), mu = 30000; "
+                "training/retune.py)",
+            )
+            for name, d, k_i, base in (
+                ("reference_tuned", False, 0.0, "reference_smooth"),
+                ("reference_d_tuned", True, 0.0, "reference_smooth + include_d"),
+                (
+                    "reference_d_integral_tuned",
+                    True,
+                    2.0,
+                    "reference_smooth + include_d + integral action (the residual recipe's base)",
+                ),
+            )
+        ),
         ControllerSpec(
             "reference_no_comp",
             "reference",
@@ -195,13 +232,16 @@ def resolve_controller(text: str) -> ControllerSpec:
         return BUILTIN[text]
     label, _, path = text.rpartition("=") if "=" in text else ("", "", text)
     run = Path(path)
+    if path in shipped_models.available() and not run.exists():
+        run, label = shipped_models.path(path), label or path
     if not run.exists():
         raise ValueError(
-            f"unknown controller {text!r}: not a built-in ({', '.join(BUILTIN)}) and no such "
+            f"unknown controller {text!r}: not a built-in ({', '.join(BUILTIN)}), not a "
+            f"shipped model ({', '.join(shipped_models.available()) or 'none'}) and no such "
             "path (a training run folder of `wmrf train`)"
         )
     cfg_path = run / "config.json"
-    model = run / "best" / "model.zip"
+    model = run / "final" / "model.zip"
     for p in (cfg_path, model):
         if not p.is_file():
             raise ValueError(f"controller {text!r}: unreadable model, missing {p}")
@@ -338,41 +378,47 @@ class ClassicalAgent(Agent):
 
 
 class ModelAgent(ReferenceAgent):
-    """A trained leader policy (residual on the reference, or pure); followers: reference."""
+    """A trained leader policy (residual on the reference, any channel, or pure RL).
+
+    The residual is combined by the same :class:`~wmrf_env.residual.ResidualController`
+    that trained it (the leader's residual only; the followers act by the reference).
+    """
 
     def __init__(self, cfg, options: ModelOptions, batch: int) -> None:
         from training.train import load_controller
 
         ctrl = load_controller(options.path, options.which)
-        res = ctrl.residual
-        super().__init__(
-            cfg, ReferenceOptions(res.mpc, res.atsmc, compensation=res.compensation), batch
+        alpha = float(np.atleast_1d(np.asarray(ctrl.residual.alpha, dtype=float))[0])
+        res = dataclasses.replace(
+            ctrl.residual, alpha=(alpha,) + (0.0,) * cfg.n_followers, alpha_warmup_steps=0
         )
+        self.core = ResidualController(cfg, res, batch)
+        self.policy = self.core.policy
+        self.n = cfg.n_followers
+        self.has_estimate = res.compensation and bool(torque_mask(cfg)[0])
         self.ctrl = ctrl
-        self.alpha = float(np.atleast_1d(np.asarray(res.alpha, dtype=float))[0])
-        # pure runs train on the plain env (no reference in the observation)
-        self.observe_reference = res.observe_reference and ctrl.mode != "pure"
-        if res.level != "torque":
-            raise ValueError(
-                f"model {options.path}: residual level {res.level!r}; the bench's "
-                "torque-mode leader takes level='torque' residuals only"
-            )
+        self.pure = ctrl.mode == "pure"  # pure runs train on the plain env observation
         dim = int(np.prod(ctrl.model.observation_space.shape))
-        want = len(LEADER_OBS) + (2 if self.observe_reference else 0)
+        want = len(LEADER_OBS) + (0 if self.pure else self.core.n_leader_features)
         if dim != want:
             raise ValueError(f"model {options.path}: observation size {dim}, expected {want}")
 
+    def reset(self) -> None:
+        super().reset()
+        self.core.reset()
+
     def act(self, state, follower_view, obs):
-        a = self.reference_actions(state, follower_view)
+        self.core.reference(state, follower_view)
         lo = np.asarray(obs[:, : len(LEADER_OBS)], dtype=np.float32)
-        if self.observe_reference:
-            lo = np.concatenate([lo, np.clip(a[:, :2], -1, 1).astype(np.float32)], axis=1)
-        r = self.ctrl.act(lo)
-        if self.ctrl.mode == "pure":
-            a[:, :2] = np.clip(r, -1.0, 1.0)
-        else:
-            a[:, :2], _ = residual_action(a[:, :2], r, self.alpha)
-        return a
+        if self.pure:
+            a = self.core.a_ref.copy()
+            a[:, 0] = np.clip(self.ctrl.act(lo), -1.0, 1.0)
+            return a.reshape(len(a), -1)
+        lo = np.concatenate([lo, self.core.leader_features()], axis=1)
+        r = np.zeros((len(lo), 1 + self.n, self.core.k))
+        r[:, 0] = self.ctrl.act(lo)
+        out, _, _ = self.core.combine(r)
+        return out.reshape(len(out), -1)
 
 
 # kind -> Agent class, called as ``cls(env_config, spec.options, batch)``
