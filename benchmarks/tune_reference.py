@@ -26,6 +26,7 @@ from training.retune import retune  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--recipe", default="training/recipes/residual_leader_v1.json")
+    ap.add_argument("--base", default=None, help="one base only: paper, include_d, d_integral")
     args = ap.parse_args()
     cfg = load_config(args.recipe)
     plain = dataclasses.replace(
@@ -35,16 +36,20 @@ def main() -> None:
         atsmc=dataclasses.replace(cfg.residual.atsmc, mu=(300.0, 300.0)),
     )
     bases = {
-        "paper base": plain,
-        "include_d base": dataclasses.replace(plain, mpc=MPCConfig(include_d=True)),
-        "include_d + integral base": dataclasses.replace(
+        "paper": plain,
+        "include_d": dataclasses.replace(plain, mpc=MPCConfig(include_d=True)),
+        "d_integral": dataclasses.replace(
             plain, mpc=MPCConfig(include_d=True), lateral_integral=2.0
         ),
     }
+    if args.base is not None:
+        if args.base not in bases:
+            raise SystemExit(f"--base must be one of {list(bases)}, got {args.base!r}")
+        bases = {args.base: bases[args.base]}
     env = cfg.env_config()
     for name, base in bases.items():
         r = retune(env, base, cfg.val_seeds, cfg.eval_seconds)
-        print(f"## {name}: effort limit {r['effort_limit']:.2f} N^2")
+        print(f"## {name} base: effort limit {r['effort_limit']:.2f} N^2")
         print("| Q | mu | boundary layer | val RMSE (mm) | effort (N^2) | admissible |")
         print("|---|---|---|---|---|---|")
         for s in r["scores"]:

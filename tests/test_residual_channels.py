@@ -122,11 +122,18 @@ def test_reference_pose_ahead_is_the_reference_arc_in_the_body_frame():
 
 def test_tracking_reward_counts_after_the_transient_and_the_residual_effort_only():
     res = ResidualConfig(
-        reward="tracking", reward_after=5.0, reward_error_scale=0.01, residual_effort_weight=0.5
+        reward="tracking",
+        reward_after=5.0,
+        reward_error_scale=0.01,
+        residual_effort_weight=0.5,
+        reward_exponent=2.0,
     )
     e = np.array([[0.02, 0.01, 0.3], [0.02, 0.01, 0.3]])
     r = tracking_reward(res, e, np.array([4.99, 5.0]), np.array([[0.1, 0.0], [0.1, 0.0]]), 0.01)
     np.testing.assert_allclose(r, [-0.01 * 0.5 * 0.01, -0.01 * (5.0 + 0.5 * 0.01)])
+    res1 = dataclasses.replace(res, reward_exponent=1.0)
+    r1 = tracking_reward(res1, e, np.array([6.0, 6.0]), np.zeros((2, 2)), 0.01)
+    np.testing.assert_allclose(r1, -0.01 * np.sqrt(5.0))  # |e| / sigma = sqrt(5)
     env = _env(reward="tracking", alpha=0.2)
     env.reset(seed=0)
     _, rew, _, _, info = env.step(np.array([0.5, 0.0]))
@@ -136,7 +143,9 @@ def test_tracking_reward_counts_after_the_transient_and_the_residual_effort_only
 
 def test_tracking_reward_of_the_vector_env_uses_the_finished_episodes_last_step():
     kw = dict(view="leader", episode_seconds=0.05)
-    res = ResidualConfig(reward="tracking", reward_after=0.0, residual_effort_weight=0.0)
+    res = ResidualConfig(
+        reward="tracking", reward_after=0.0, residual_effort_weight=0.0, reward_exponent=2.0
+    )
     v = ResidualVectorEnv(2, res, **kw)
     v.reset(seed=0)
     for _ in range(5):

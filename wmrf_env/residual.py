@@ -98,6 +98,7 @@ class ResidualConfig:
     reward: Reward = "env"  # "env": the env's reward; "tracking": see tracking_reward
     reward_after: float = 5.0  # s, the tracking reward counts from this time on
     reward_error_scale: float = 0.01  # m, sigma of the tracking reward
+    reward_exponent: float = 1.0  # p of (|e_xy| / sigma)^p: 1 fits a mean of episode RMSEs
     residual_effort_weight: float = 0.1  # weight of the residual's squared magnitude
     lateral_integral: float = 0.0  # the reference's integral action (ReferencePolicy)
     lateral_window: float = 0.1  # m
@@ -126,6 +127,7 @@ class ResidualConfig:
         check_nonnegative("bias_rate", self.bias_rate)
         check_nonnegative("reward_after", self.reward_after)
         check_positive("reward_error_scale", self.reward_error_scale)
+        check_positive("reward_exponent", self.reward_exponent)
         check_nonnegative("residual_effort_weight", self.residual_effort_weight)
         check_nonnegative("lateral_integral", self.lateral_integral)
         check_nonnegative("lateral_window", self.lateral_window)
@@ -144,16 +146,19 @@ class ResidualConfig:
 def tracking_reward(
     residual: ResidualConfig, error: np.ndarray, t: np.ndarray, applied: np.ndarray, dt: float
 ) -> np.ndarray:
-    """The residual's ``reward="tracking"``: ``-dt (|e_xy|^2 / sigma^2 [t >= t0] + w |r|^2)``.
+    """The residual's ``reward="tracking"``: ``-dt ((|e_xy| / sigma)^p [t >= t0] + w |r|^2)``.
 
     ``error`` (B, >= 2) is the leader's position error (m), ``t`` (B,) the time after the step
     (s), ``applied`` (B, k) the residual as scaled into the actions (``alpha r``, fractions of
     the channels' ranges), ``dt`` the env step. The tracking term is the evaluated metric's
     (the leader RMSE after ``reward_after``), the effort term penalises the residual only,
-    never the reference's own torque.
+    never the reference's own torque. With ``p = 1`` (default) an episode's return is
+    proportional to its mean error norm, close to its RMSE, so the summed return weighs the
+    episodes as the metric (a mean of per-episode RMSEs) does; ``p = 2`` sums squared errors,
+    which the episodes with the largest errors dominate.
     """
-    e2 = error[:, 0] ** 2 + error[:, 1] ** 2
-    track = np.where(t >= residual.reward_after, e2 / residual.reward_error_scale**2, 0.0)
+    en = np.hypot(error[:, 0], error[:, 1]) / residual.reward_error_scale
+    track = np.where(t >= residual.reward_after, en**residual.reward_exponent, 0.0)
     effort = residual.residual_effort_weight * np.sum(applied**2, axis=1)
     return -dt * (track + effort)
 
@@ -244,6 +249,16 @@ class ResidualController:
     def n_leader_features(self) -> int:
         """Entries of :meth:`leader_features`: those of the leader alone."""
         return self.n_features - (2 * (self.R - 1) if self.res.observe_reference else 0)
+
+    def feature_bounds(self, leader: bool = True) -> np.ndarray:
+        """Bounds (symmetric) of the features: 1 for actions and residuals, else ``OBS_LIMIT``.
+
+        ``leader=False``: those of a follower's observation (the reference's actions only).
+        """
+        ref = np.ones(2 * self.R if self.res.observe_reference else 0)
+        if not leader or not self.res.observe_controller:
+            return ref
+        return np.concatenate([ref, np.full(len(CONTROLLER_OBS), OBS_LIMIT), np.ones(self.k)])
 
     def leader_features(self) -> np.ndarray:
         """(B, n_leader_features) float32: the features as a leader-only env has them.
@@ -353,11 +368,14 @@ class ResidualController:
         return tracking_reward(self.res, error, t, applied, self.dt)
 
 
-def _augmented_box(space: spaces.Box, k: int) -> spaces.Box:
-    """``space`` with ``k`` more entries (the residual features, bounded by ``OBS_LIMIT``)."""
-    low = np.concatenate([space.low, -np.full(k, OBS_LIMIT, np.float32)])
-    high = np.concatenate([space.high, np.full(k, OBS_LIMIT, np.float32)])
-    return spaces.Box(low, high, dtype=np.float32)
+def _augmented_box(space: spaces.Box, core: ResidualController, leader: bool = True) -> spaces.Box:
+    """``space`` with the residual features appended (their bounds in :meth:`feature_bounds`)."""
+    f = core.feature_bounds(leader)
+    return spaces.Box(
+        np.concatenate([space.low, -f]).astype(np.float32),
+        np.concatenate([space.high, f]).astype(np.float32),
+        dtype=np.float32,
+    )
 
 
 def _features(core: ResidualController) -> np.ndarray:
@@ -384,7 +402,7 @@ class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
         gym.Wrapper.__init__(self, env)
         self.res = residual or ResidualConfig()
         self.core = ResidualController(env.unwrapped.config, self.res, 1)  # type: ignore[attr-defined]
-        self.observation_space = _augmented_box(env.observation_space, self.core.n_features)  # type: ignore[arg-type]
+        self.observation_space = _augmented_box(env.observation_space, self.core)  # type: ignore[arg-type]
         self.action_space = _residual_box(self.core, self.core.R)
 
     def _aug(self, obs):
@@ -424,9 +442,8 @@ class ResidualParallelEnv(BaseParallelWrapper):
         super().__init__(env)
         self.res = residual or ResidualConfig()
         self.core = ResidualController(env.unwrapped.config, self.res, 1)
-        k_ref = 2 * self.core.R if self.res.observe_reference else 0
         self._obs_spaces = {
-            a: _augmented_box(env.observation_space(a), self.core.n_features if i == 0 else k_ref)
+            a: _augmented_box(env.observation_space(a), self.core, leader=i == 0)
             for i, a in enumerate(env.possible_agents)
         }
         self._act_spaces = {a: _residual_box(self.core, 1) for a in env.possible_agents}
@@ -526,7 +543,7 @@ class ResidualVectorEnv(VectorWrapper):
         self.core = ResidualController(base.config, self.res, venv.num_envs)
         self.single_observation_space = _augmented_box(
             venv.single_observation_space,  # type: ignore[arg-type]
-            self.core.n_features,
+            self.core,
         )
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         n_agents = int(np.prod(venv.single_action_space.shape)) // 2  # type: ignore[arg-type]

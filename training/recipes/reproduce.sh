@@ -1,30 +1,30 @@
 #!/usr/bin/env bash
-# Reproduces docs/residual-rl.md: 3 residual seeds + 1 pure-RL seed (realistic regime),
-# 2 residual seeds (paper regime), then both evaluations. Two trainings run at a time
-# (one per core); about 80 min on a 2-core machine.
+# Regenerates docs/results/residual_leader_v1/ and the shipped models of training/models/:
+# the effort-constrained retunes, 3 training seeds of the residual recipe, the ablations
+# (each channel alone, no residual observation; training seed 0), then the evaluation on the
+# fixed evaluation set (30 seeds from 3,000,000, 40 s) against every comparator.
+# Two trainings run at a time (one per core): about 60 min on a 2-core machine. Every run
+# checkpoints; rerunning this script resumes the runs that were interrupted.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-R=training/recipes
-run() { wmrf train --config "$1" --set seed="$2" --set out_dir="\"$3\"" > "$3.log" 2>&1; }
-mkdir -p results/train
-run $R/residual_leader_realistic.json 0 results/train/residual_realistic_s0 &
-run $R/residual_leader_realistic.json 1 results/train/residual_realistic_s1 &
+R=training/recipes/residual_leader_v1.json
+OUT=results/train
+mkdir -p "$OUT"
+run() {  # seed, name, extra --set arguments
+  local seed=$1 name=$2; shift 2
+  local resume=()
+  [ -f "$OUT/$name/checkpoint/state.json" ] && resume=(--resume)
+  wmrf train --config $R --set seed="$seed" --set out_dir="\"$OUT/$name\"" "$@" "${resume[@]}" \
+    >> "$OUT/$name.log" 2>&1
+}
+python benchmarks/tune_reference.py --recipe $R > results/tune_reference.md
+A=(--set total_steps=1000000)  # the ablations: 1 M env steps, training seed 0
+( run 0 residual_v1_s0; run 2 residual_v1_s2
+  run 0 ablation_velocity_only --set residual.level='"velocity"' "${A[@]}" ) &
+( run 1 residual_v1_s1; run 0 ablation_torque_only --set residual.level='"torque"' "${A[@]}"
+  run 0 ablation_no_controller_obs --set residual.observe_controller=false "${A[@]}" ) &
 wait
-run $R/residual_leader_realistic.json 2 results/train/residual_realistic_s2 &
-run $R/pure_leader_realistic.json 0 results/train/pure_realistic_s0 &
-wait
-run $R/residual_leader_paper.json 0 results/train/residual_paper_s0 &
-run $R/residual_leader_paper.json 1 results/train/residual_paper_s1 &
-wait
-wmrf eval --runs results/train/residual_realistic_s{0,1,2} --pure results/train/pure_realistic_s0 \
-  --seeds 2000:2030 --seconds 40 --retune --out results/eval/realistic
-wmrf eval --runs results/train/residual_paper_s{0,1} \
-  --seeds 2000:2030 --seconds 40 --retune --out results/eval/paper
-# second attempt: alpha 0.15 with warm-up, 10 validation seeds of 40 s
-S=$R/residual_leader_realistic_small_alpha.json
-run $S 0 results/train/residual_small_s0 &
-run $S 1 results/train/residual_small_s1 &
-wait
-run $S 2 results/train/residual_small_s2
-wmrf eval --runs results/train/residual_small_s{0,1,2} \
-  --seeds 2000:2030 --seconds 40 --retune --out results/eval/realistic_small
+D=docs/results/residual_leader_v1
+wmrf eval --runs $OUT/residual_v1_s{0,1,2} $OUT/ablation_{torque_only,velocity_only,no_controller_obs} \
+  --out $D
+python training/ship_models.py $OUT/residual_v1_s{0,1,2} --results $D
