@@ -14,11 +14,15 @@ residual and its comparators differ only in what the comparator names:
   validation seeds under the effort constraint of :mod:`training.retune` (effort at most
   1.05x the base's); ``benchmarks/tune_reference.py`` prints the grid and the choice
   (``Q = diag(10, 10, 1)``, ``mu = 30000`` for all three);
-* ``privileged_d`` (not deployable): ``reference_d_integral_tuned`` whose leader MPC
-  predicts with the plant's true ``d`` (randomized per episode), a bound on what a
-  velocity-level correction of the model error can reach;
+* ``privileged_d`` (not deployable): ``reference_d_tuned`` whose leader MPC predicts with
+  the plant's true ``d`` (randomized per episode; no integral action, which has no model
+  error left to remove), a bound on what a velocity-level correction of the model error can
+  reach;
 * ``privileged_d_disturbance`` (not deployable): ``privileged_d`` plus a feed-forward of the
   true disturbance of the previous step (torque level).
+
+The headroom of a run is measured against the best privileged comparator on the evaluation
+seeds.
 
 The residual recipe ``residual_leader_v1.json`` trains on ``reference_d_integral_tuned``.
 """
@@ -88,9 +92,8 @@ COMPARATORS: dict[str, Comparator] = {
         ),
         Comparator(
             "privileged_d",
-            "reference_d_integral_tuned with the plant's true d in the MPC (not deployable)",
+            "reference_d_tuned with the plant's true d in the MPC (not deployable)",
             include_d=True,
-            lateral_integral=2.0,
             privileged=("d",),
             **_TUNED,
         ),
@@ -98,7 +101,6 @@ COMPARATORS: dict[str, Comparator] = {
             "privileged_d_disturbance",
             "privileged_d + true-disturbance feed-forward (not deployable)",
             include_d=True,
-            lateral_integral=2.0,
             privileged=("d", "disturbance"),
             **_TUNED,
         ),

@@ -75,6 +75,9 @@ def evaluate(
         "seconds": seconds,
         "saturating_seeds": [s for s, f in zip(seeds, sat) if f],
         "best_deployable": best,
+        "best_privileged": (
+            min(priv, key=lambda n: float(np.mean(raw[n]["rmse"]))) if priv else None
+        ),
         "controllers": {},
     }
     for name, r in raw.items():
@@ -99,7 +102,8 @@ def evaluate(
                 n: paired_ci(r["rmse"], raw[n]["rmse"]) for n in names if n != name
             }
             if priv:
-                b, p, x = (float(np.mean(raw[k]["rmse"])) for k in (best, priv[0], name))
+                bound = min(priv, key=lambda n: float(np.mean(raw[n]["rmse"])))
+                b, p, x = (float(np.mean(raw[k]["rmse"])) for k in (best, bound, name))
                 entry["headroom_captured"] = (b - x) / (b - p) if b != p else None
         out["controllers"][name] = entry
     return out

@@ -188,12 +188,19 @@ class ResidualController:
     """Reference policy + combination rule for B envs of one formation config.
 
     It acts on the env's global state (``full_state()``), like the reference policy, so the
-    same object serves the wrappers below and the benchmark. Per step: :meth:`reference`
+    same object serves the wrappers below and the benchmark. ``follower_mpc`` sets the
+    followers' MPCs apart from ``residual.mpc`` (None: the same). Per step: :meth:`reference`
     (the reference's actions and the controller features for ``state``), then
     :meth:`combine` (the executed actions for a residual).
     """
 
-    def __init__(self, env_config, residual: ResidualConfig, batch: int) -> None:
+    def __init__(
+        self,
+        env_config,
+        residual: ResidualConfig,
+        batch: int,
+        follower_mpc: MPCConfig | None = None,
+    ) -> None:
         cfg = env_config
         self.cfg, self.res, self.B = cfg, residual, batch
         self.R = 1 + cfg.n_followers
@@ -229,6 +236,7 @@ class ResidualController:
             batch=batch,
             lateral_integral=residual.lateral_integral,
             lateral_window=residual.lateral_window,
+            follower_mpc=follower_mpc,
         )
         self.u_max = np.asarray(cfg.u_max)
         self.dt = cfg.resolved_step_dt

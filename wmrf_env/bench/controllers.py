@@ -192,6 +192,7 @@ BUILTIN: dict[str, ControllerSpec] = {
                 "reference",
                 {
                     "mpc": {"include_d": d, "Q": (10.0, 10.0, 1.0)},
+                    "follower_mpc": {},  # tuned on the leader-only task: the leader's MPC only
                     "atsmc": {
                         "anti_windup": "projection",
                         "boundary_layer": 0.05,
@@ -381,7 +382,8 @@ class ModelAgent(ReferenceAgent):
     """A trained leader policy (residual on the reference, any channel, or pure RL).
 
     The residual is combined by the same :class:`~wmrf_env.residual.ResidualController`
-    that trained it (the leader's residual only; the followers act by the reference).
+    that trained it (the leader's residual only; the followers act by the reference with the
+    paper's MPC settings, since the policy was trained without followers).
     """
 
     def __init__(self, cfg, options: ModelOptions, batch: int) -> None:
@@ -392,7 +394,8 @@ class ModelAgent(ReferenceAgent):
         res = dataclasses.replace(
             ctrl.residual, alpha=(alpha,) + (0.0,) * cfg.n_followers, alpha_warmup_steps=0
         )
-        self.core = ResidualController(cfg, res, batch)
+        # a leader policy: its MPC settings are the leader's; the followers use the paper's
+        self.core = ResidualController(cfg, res, batch, follower_mpc=MPCConfig())
         self.policy = self.core.policy
         self.n = cfg.n_followers
         self.has_estimate = res.compensation and bool(torque_mask(cfg)[0])

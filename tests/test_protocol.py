@@ -1,0 +1,120 @@
+"""The residual-RL protocol: comparators, retune constraint, evaluation seeds, shipped models."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from training.comparators import COMPARATORS, DEPLOYABLE
+from training.config import load_config
+from training.evaluate import Controller, run_episodes
+from training.report import EVAL_SEEDS, check_disjoint
+
+
+def _recipe():
+    return load_config("training/recipes/residual_leader_v1.json")
+
+
+def test_comparators_set_their_gains_on_the_recipe_setup():
+    base = _recipe().residual
+    c = COMPARATORS["reference_d_integral_tuned"].residual(base)
+    assert c.mpc.include_d and c.lateral_integral == 2.0 and c.atsmc.mu == (30000.0, 30000.0)
+    assert np.diag(c.mpc.Q).tolist() == [10.0, 10.0, 1.0]
+    assert c.atsmc.u_max == base.atsmc.u_max and c.atsmc.anti_windup == "projection"
+    r = COMPARATORS["reference"].residual(base)
+    assert not r.mpc.include_d and r.lateral_integral == 0.0 and r.atsmc.mu == (300.0, 300.0)
+    # the recipe trains on the best deployable comparator's gains
+    assert base.mpc == c.mpc and base.atsmc == c.atsmc and base.lateral_integral == 2.0
+    assert "privileged_d" not in DEPLOYABLE and "reference_d_tuned" in DEPLOYABLE
+
+
+def test_privileged_d_uses_the_plants_true_d():
+    cfg = _recipe()
+    env = dataclasses.replace(cfg.env_config(), episode_seconds=2.0)
+    comp = COMPARATORS["privileged_d"]
+    out_p = run_episodes(
+        Controller("p", comp.residual(cfg.residual), privileged=comp.privileged), env, [5], 2.0
+    )
+    out_d = run_episodes(
+        Controller("d", COMPARATORS["reference_d_tuned"].residual(cfg.residual)),
+        env,
+        [5],
+        2.0,
+    )
+    assert out_p["rmse"][0] != out_d["rmse"][0]  # the plant's d differs from the model's
+    nomis = dataclasses.replace(env, param_randomization=0.0)  # plant d == model d
+    a = run_episodes(
+        Controller("p", comp.residual(cfg.residual), privileged=comp.privileged), nomis, [5], 2.0
+    )
+    b = run_episodes(
+        Controller("d", COMPARATORS["reference_d_tuned"].residual(cfg.residual)),
+        nomis,
+        [5],
+        2.0,
+    )
+    np.testing.assert_array_equal(a["rmse"], b["rmse"])
+
+
+def test_retune_respects_the_effort_constraint():
+    from training.retune import retune
+
+    cfg = _recipe()
+    env = dataclasses.replace(cfg.env_config(), episode_seconds=1.0)
+    base = COMPARATORS["reference"].residual(cfg.residual)
+    grid = {"Q": [(1.0, 1.0, 1.0)], "mu": [(1000.0, 1000.0)], "boundary_layer": [0.05, 0.01]}
+    r = retune(env, base, [3, 4], 1.0, grid=grid, effort_ratio=1.05)
+    assert r["effort_limit"] == pytest.approx(1.05 * r["base"]["val_effort"])
+    for s in r["scores"]:
+        assert s["admissible"] == (s["val_effort"] <= r["effort_limit"])
+    admissible = [s for s in r["scores"] if s["admissible"]]
+    assert r["best"]["val_rmse"] == min(s["val_rmse"] for s in admissible)
+    assert r["base"]["Q"] == (1.0, 1.0, 1.0)
+
+
+def test_evaluation_seeds_are_disjoint_from_training_and_validation():
+    cfg = _recipe()
+    assert len(EVAL_SEEDS) == 30 and EVAL_SEEDS[0] == 3_000_000
+    runs = [Controller("x", cfg.residual, seeds=cfg.train_seeds() + cfg.val_seeds)]
+    check_disjoint(EVAL_SEEDS, runs, cfg.val_seeds)
+    with pytest.raises(ValueError, match="overlap"):
+        check_disjoint([900_003], runs)
+    with pytest.raises(ValueError, match="val_seeds overlap the training envs' seeds"):
+        load_config(None, ["seed=900", "val_seeds=[900005]"])
+
+
+def test_unknown_shipped_model_lists_the_available_ones():
+    from training import models
+
+    with pytest.raises(ValueError, match="no shipped model 'nope'; available"):
+        models.path("nope")
+
+
+@pytest.mark.parametrize(
+    "name", ["residual_leader_v1_s0", "residual_leader_v1_s1", "residual_leader_v1_s2"]
+)
+def test_shipped_models_load_and_match_their_recipe(name):
+    pytest.importorskip("stable_baselines3")
+    from training import models
+    from wmrf_env.residual import ResidualVectorEnv
+
+    assert name in models.available()
+    ctrl = models.load(name)
+    cfg = load_config(str(models.path(name) / "config.json"))
+    venv = ResidualVectorEnv(1, ctrl.residual, view="leader", config=cfg.env_config())
+    obs, _ = venv.reset(seed=3_000_000)
+    assert ctrl.model.observation_space.shape == obs.shape[1:]
+    a = ctrl.act(obs)
+    assert a.shape == (1, ctrl.residual.action_dim) and np.all(np.abs(a) <= 1.0 + 1e-6)
+    card = (models.path(name) / "MODEL_CARD.md").read_text()
+    assert "residual_leader_v1.json" in card and f"training seed {cfg.seed}" in card
+
+
+def test_bench_resolves_a_shipped_model_by_name():
+    pytest.importorskip("stable_baselines3")
+    from wmrf_env.bench import controllers as bc
+
+    spec = bc.resolve_controller("residual_leader_v1_s0")
+    assert spec.kind == "model" and spec.name == "residual_leader_v1_s0"
+    assert spec.options.which == "final"
