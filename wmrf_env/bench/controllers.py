@@ -224,7 +224,10 @@ BUILTIN: dict[str, ControllerSpec] = {
         ControllerSpec("classical", "classical", None, "Kanayama tracking + PI velocity loops"),
     )
 }
-DEFAULT_CONTROLLERS = tuple(BUILTIN)
+#: the default list: every built-in but the leader-only retunes (on request: they take a
+#: third longer and lose formations, see docs/benchmark.md)
+ON_REQUEST = ("reference_tuned", "reference_d_tuned", "reference_d_integral_tuned")
+DEFAULT_CONTROLLERS = tuple(n for n in BUILTIN if n not in ON_REQUEST)
 
 
 def resolve_controller(text: str) -> ControllerSpec:
