@@ -30,31 +30,21 @@ def test_comparators_set_their_gains_on_the_recipe_setup():
     assert "privileged_d" not in DEPLOYABLE and "reference_d_tuned" in DEPLOYABLE
 
 
+def _rmse(name, cfg, env, seeds):
+    comp = COMPARATORS[name]
+    ctrl = Controller(name, comp.residual(cfg.residual), privileged=comp.privileged)
+    return run_episodes(ctrl, env, seeds, 2.0)["rmse"]
+
+
 def test_privileged_d_uses_the_plants_true_d():
     cfg = _recipe()
     env = dataclasses.replace(cfg.env_config(), episode_seconds=2.0)
-    comp = COMPARATORS["privileged_d"]
-    out_p = run_episodes(
-        Controller("p", comp.residual(cfg.residual), privileged=comp.privileged), env, [5], 2.0
-    )
-    out_d = run_episodes(
-        Controller("d", COMPARATORS["reference_d_tuned"].residual(cfg.residual)),
-        env,
-        [5],
-        2.0,
-    )
-    assert out_p["rmse"][0] != out_d["rmse"][0]  # the plant's d differs from the model's
+    # the plant's d differs from the model's: the privileged MPC acts differently
+    assert _rmse("privileged_d", cfg, env, [5])[0] != _rmse("reference_d_tuned", cfg, env, [5])[0]
     nomis = dataclasses.replace(env, param_randomization=0.0)  # plant d == model d
-    a = run_episodes(
-        Controller("p", comp.residual(cfg.residual), privileged=comp.privileged), nomis, [5], 2.0
+    np.testing.assert_array_equal(
+        _rmse("privileged_d", cfg, nomis, [5]), _rmse("reference_d_tuned", cfg, nomis, [5])
     )
-    b = run_episodes(
-        Controller("d", COMPARATORS["reference_d_tuned"].residual(cfg.residual)),
-        nomis,
-        [5],
-        2.0,
-    )
-    np.testing.assert_array_equal(a["rmse"], b["rmse"])
 
 
 def test_retune_respects_the_effort_constraint():

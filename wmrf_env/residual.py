@@ -571,7 +571,6 @@ class ResidualVectorEnv(VectorWrapper):
         out, offset, rinfo = self.core.combine(actions)
         if self.core.offset_leader:
             self.base.set_leader_torque_offset(offset)
-        before = _features(self.core)
         obs, r, term, trunc, info = self.env.step(out.reshape(self.num_envs, -1))
         done = term | trunc
         if self.res.reward == "tracking":
@@ -582,6 +581,7 @@ class ResidualVectorEnv(VectorWrapper):
             r = self.core.reward(e, t)
         if done.any():
             idx = np.flatnonzero(done)
+            before = _features(self.core)  # the finished episodes' last features
             self.core.reset(idx)
             fo = info["final_obs"]
             for i in idx:
