@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from baselines.mpc import MPCConfig
+from baselines.predictor import LeaderPredictor, PredictorConfig, guard_speed
 from baselines.reference import ReferenceController
 from wmrf_env._validation import check_nonnegative
 from wmrf_env.config import FormationConfig
@@ -78,6 +79,11 @@ class ReferencePolicy(FormationPolicyBase):
         the point-mass MPC model. 0: off.
     lateral_window:
         m, the band of ``|e_lat|`` inside which the integral action integrates.
+    predictor:
+        A :class:`~baselines.predictor.PredictorConfig`: the followers' MPCs read the leader
+        state they received (``follower_view``) extrapolated to the present by
+        :class:`~baselines.predictor.LeaderPredictor`; with ``horizon="age"`` set
+        ``leader_age`` (B,) s before each call. None: they read it as received.
     batch:
         Number of envs acted for at once (states of shape ``(batch, S)``); with ``batch=1``
         an unbatched state ``(S,)`` gives unbatched actions.
@@ -95,6 +101,7 @@ class ReferencePolicy(FormationPolicyBase):
         follower_mpc: MPCConfig | None = None,
         lateral_integral: float = 0.0,
         lateral_window: float = 0.1,
+        predictor: PredictorConfig | None = None,
     ) -> None:
         self.cfg = cfg = config
         self.lateral_integral = check_nonnegative("lateral_integral", lateral_integral)
@@ -127,6 +134,11 @@ class ReferencePolicy(FormationPolicyBase):
         #: (B,) the leader MPC's ``d`` (``include_d``) per env; None: the model's. Setting it
         #: to the plant's true ``d`` gives a privileged, non-deployable bound.
         self.leader_d: np.ndarray | None = None
+        if predictor is not None and not isinstance(predictor, PredictorConfig):
+            raise TypeError(f"predictor must be a PredictorConfig or None, got {predictor!r}")
+        self.predictor = None if predictor is None else LeaderPredictor(predictor, dt, batch)
+        #: (B,) s, the age of the leader state the followers hold (for horizon="age")
+        self.leader_age: np.ndarray | None = None
         self.decimation = int(round(cfg.T / dt))
         self.atsmc = ATSMC(cfg.plant.inertia_diag, atsmc)
         self.reset()
@@ -145,6 +157,8 @@ class ReferencePolicy(FormationPolicyBase):
             self.velocity_offset = np.zeros((B, R, 2))  # added to torque robots' v^d
             self.s = np.zeros((B, R, 2))  # the ATSMC's latest sliding variable
             self.vd = np.zeros((B, R, 2))  # the latest (ramped, offset) velocity command
+            if self.predictor is not None:
+                self.predictor.reset()
             return
         envs = np.atleast_1d(np.asarray(envs))
         self.ctrl.reset_rows(envs)
@@ -158,6 +172,8 @@ class ReferencePolicy(FormationPolicyBase):
         self.velocity_offset[envs] = 0.0
         self.s[envs] = 0.0
         self.vd[envs] = 0.0
+        if self.predictor is not None:
+            self.predictor.reset(envs)
 
     def physical(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
         """Physical commands ``(B, 1 + n, 2)``: ``[v, w]`` or ``[u1, u2]`` per robot.
@@ -169,9 +185,12 @@ class ReferencePolicy(FormationPolicyBase):
         s = np.asarray(state, dtype=float).reshape(self.batch, -1)
         leader, followers, ref = self.layout.split(s)
         seen = None
-        if follower_view is not None:
-            fv = np.asarray(follower_view, dtype=float).reshape(self.batch, -1)
-            fl = fv[:, self.layout.leader]
+        fl = None
+        if follower_view is not None or self.predictor is not None:
+            fv = s if follower_view is None else follower_view
+            fl = np.asarray(fv, dtype=float).reshape(self.batch, -1)[:, self.layout.leader]
+            if self.predictor is not None:  # every step: it keeps the received history
+                fl = self.predictor(fl, self.leader_age)
             seen = (fl[:, POSE], fl[:, VEL])
         robots = np.concatenate([leader[:, None], followers], axis=1)
         fresh = np.isnan(self.z_d[:, 0, 0])
@@ -194,6 +213,11 @@ class ReferencePolicy(FormationPolicyBase):
             self.cmd[due] = np.concatenate([vd[:, None], fc], axis=1)[due]
         self.k += 1
         out = self.cmd.copy()
+        pc = None if self.predictor is None else self.predictor.cfg
+        if pc is not None and pc.guard > 0 and fl is not None and self.n:
+            vel_mode = ~self.torque[1:]
+            capped = guard_speed(out[:, 1:], followers, fl, pc.guard, pc.guard_gain)
+            out[:, 1:] = np.where(vel_mode[None, :, None], capped, out[:, 1:])
         if self.torque.any():
             out = np.where(self.torque[None, :, None], self._torque(robots, j), out)
         return out
@@ -265,7 +289,7 @@ def rollout(env, policy: ReferencePolicy, seed: int | None = None, max_steps: in
     reason = ""
     k = 0
     while env.agents and (max_steps is None or k < max_steps):
-        acts = policy(env.full_state())
+        acts = policy(env.full_state(), env.follower_view())
         _, rew, _, _, infos = env.step(acts)
         li = infos["leader_0"]
         log["t"].append(li["t"])

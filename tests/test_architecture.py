@@ -26,6 +26,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "wmrf_env.disturbances",
             "wmrf_env.trajectories",
             "wmrf_env.stats",
+            "wmrf_env.comm",
         ),
     ),
     ("robots", ("wmrf_env.robots",)),

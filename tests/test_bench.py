@@ -27,6 +27,7 @@ from wmrf_env.bench.runner import Measurement
 # suite definition (or a package default it resolves) changed: add a new version instead.
 FROZEN = {
     "standard-v1": "097ece94eb5322128132099a3445f803129c602026d8083e258b59b25752faf4",
+    "standard-v2": "21e105594c9194cb326488a2fc9b7674dd22cda2e1a2122e44cbf605933839e1",
     "smoke-v1": "350b12eaac985e36437190b85f751927057dc71180f5b2bd3d9ec479b684b096",
 }
 
@@ -210,8 +211,31 @@ def test_progress_plain_lines_off_a_terminal_and_tqdm_on_one():
 def test_suite_hashes_are_frozen():
     assert {k: bs.suite_hash(s) for k, s in bs.SUITES.items()} == FROZEN
     assert bs.FROZEN == FROZEN
-    for name in ("standard", "standard-v1", "smoke"):
+    for name in ("standard", "standard-v1", "standard-v2", "smoke"):
         bs.get_suite(name)
+    assert bs.get_suite("standard").id == "standard-v2"  # the newest version by default
+
+
+def test_standard_v2_keeps_v1_and_adds_the_link_conditions():
+    v1, v2 = bs.get_suite("standard-v1"), bs.get_suite("standard-v2")
+    old = {sc.name: sc for sc in v1.scenarios}
+    for sc in v2.scenarios:
+        if sc.name in old and sc.name != "comm_delay":
+            assert sc == old[sc.name]  # the same scenario, seeds included
+    links = {
+        sc.name: (sc.comm_delay, sc.comm_jitter, sc.comm_dropout, len(sc.seeds))
+        for sc in v2.scenarios
+        if sc.name.startswith("comm")
+    }
+    assert links == {
+        "comm_delay": (0.2, 0.0, 0.0, 30),
+        "comm_delay_100ms": (0.1, 0.0, 0.0, 30),
+        "comm_delay_300ms": (0.3, 0.0, 0.0, 30),
+        "comm_delay_400ms": (0.4, 0.0, 0.0, 30),
+        "comm_jitter": (0.1, 0.2, 0.0, 30),
+        "comm_dropout": (0.2, 0.0, 0.8, 30),
+    }
+    assert v2.scenario("comm_delay").seeds[:10] == old["comm_delay"].seeds
 
 
 def test_edited_suite_is_refused(monkeypatch):
@@ -254,7 +278,7 @@ def test_standard_suite_covers_the_shifts():
         (dict(suite_name="nope"), "unknown suite 'nope'; valid choices: smoke, smoke-v1"),
         (
             dict(scenarios=["nope"]),
-            "unknown scenario 'nope' in suite standard-v1; valid choices: paper, train",
+            "unknown scenario 'nope' in suite standard-v2; valid choices: paper, train",
         ),
         (dict(controllers=["nope"]), "unknown controller 'nope': not a built-in \\(reference"),
         (dict(controllers=["classical", "classical"]), "distinct"),
@@ -300,7 +324,7 @@ def test_cli_reports_bad_input(capsys):
     assert main(["bench", "--seeds", "3:3"]) == 2
     assert "must not be empty" in capsys.readouterr().err
     assert main(["bench", "--list"]) == 0
-    assert "standard-v1" in capsys.readouterr().out
+    assert "standard-v2" in capsys.readouterr().out
 
 
 # -- running, resuming, failures -----------------------------------------------------------
@@ -528,12 +552,13 @@ def test_measurement_delay_and_noise():
     sc = bs.get_suite("smoke").scenario("comm_delay")
     cfg = sc.env_config()
     m = Measurement(sc, cfg, [1, 2])
-    assert m.D == 20 and not m.noisy
+    assert m.link is not None and not m.noisy
     states = [np.full((2, 6 + 12 + 6), float(k)) for k in range(25)]
     views = [m(s)[1] for s in states]
     assert views[0][0, 0] == 0.0 and views[19][0, 0] == 0.0  # first measurement until D
     assert views[20][0, 0] == 0.0 and views[21][0, 0] == 1.0 and views[24][0, 0] == 4.0
     assert views[24][0, 6] == 24.0  # followers' own states are current
+    assert m.link.delay.tolist() == [0.2, 0.2] and m.age.tolist() == [0.2, 0.2]
     ns = bs.get_suite("smoke").scenario("sensor_noise")
     m1, m2 = Measurement(ns, ns.env_config(), [1, 2]), Measurement(ns, ns.env_config(), [1, 2])
     s = np.zeros((2, 24))
@@ -634,3 +659,121 @@ def test_option_dataclasses_build_nested_mappings():
         bc.ReferenceOptions(atsmc=3)
     with pytest.raises(ValueError, match="which must be one of"):
         bc.ModelOptions("/nowhere", which="bogus")
+
+
+# -- privileged bounds and the headroom table ------------------------------------------------
+def test_privileged_d_reads_the_plants_d_only_where_it_differs(tmp_path):
+    """Oracle: with the nominal d (``train``) the privileged MPC is ``reference_d`` exactly;
+    with a randomized d (``mismatch``) it acts differently."""
+    r = run_bench(
+        suite="standard",
+        controllers=["reference", "reference_d", "privileged_d_paper"],
+        scenarios=["train", "mismatch"],
+        seeds=[1],
+        seconds=3.0,
+        out=tmp_path / "b",
+        workers=1,
+        plots=False,
+        progress=False,
+        stream=io.StringIO(),
+    )
+    rmse = {(c["controller"], c["scenario"]): c["episodes"][0]["leader_rmse"] for c in r["cells"]}
+    assert rmse[("privileged_d_paper", "train")] == rmse[("reference_d", "train")]
+    assert rmse[("privileged_d_paper", "mismatch")] != rmse[("reference_d", "mismatch")]
+    md = (tmp_path / "b" / "summary.md").read_text()
+    assert "## Leader headroom" in md and "(privileged_d_paper)" in md
+
+
+def test_privileged_disturbance_adds_the_true_disturbance_to_the_leader_torque():
+    cfg = bs.get_suite("smoke").scenario("train").env_config(1.0)
+    base = bc.build(bc.BUILTIN["privileged_d"], cfg, 2)
+    ff = bc.build(bc.BUILTIN["privileged_d_disturbance"], cfg, 2)
+    assert ff.privileged == ("d", "disturbance") and base.privileged == ("d",)
+    from wmrf_env.vector import FormationVectorEnv
+
+    venv = FormationVectorEnv(2, view="formation", config=cfg)
+    obs, _ = venv.reset(seed=[3, 4])
+    state = venv.full_state()
+    F = np.array([[10.0, -20.0], [200.0, 0.0]])  # N; 200 N drives the sum past the limit
+    for agent in (base, ff):
+        agent.reset()
+        agent.give_privileged(np.array([0.05, 0.05]), F)
+    a0, a1 = base.act(state, state, obs), ff.act(state, state, obs)
+    want = np.clip(a0[:, :2] + F / np.asarray(cfg.u_max), -1.0, 1.0)
+    np.testing.assert_allclose(a1[:, :2], want)
+    np.testing.assert_array_equal(a1[:, 2:], a0[:, 2:])  # the followers are untouched
+    assert a1[1, 0] == 1.0
+
+
+def test_privileged_options_are_checked():
+    with pytest.raises(ValueError, match="privileged must be distinct entries"):
+        bc.ReferenceOptions(privileged=("mass",))
+    with pytest.raises(ValueError, match="privileged must be distinct entries"):
+        bc.ReferenceOptions(privileged=("d", "d"))
+    assert not set(bc.ON_REQUEST) - set(bc.BUILTIN)
+    assert not any(getattr(bc.BUILTIN[n].options, "privileged", ()) for n in bc.DEFAULT_CONTROLLERS)
+
+
+def test_headroom_table_by_hand():
+    from wmrf_env.bench.report import headroom
+
+    def cell(ctrl, failed, priv=()):
+        eps = [{"failed": f} for f in failed]
+        spec = {"options": {"privileged": list(priv)}}
+        return {"controller": ctrl, "scenario": "s", "episodes": eps, "controller_spec": spec}
+
+    def agg(ctrl, iqm):
+        return {"controller": ctrl, "scenario": "s", "metric": "leader_rmse", "n": 2, "iqm": iqm}
+
+    result = {
+        "scenarios": ["s"],
+        "controllers": ["reference", "good", "fails", "bound", "bound_fails"],
+        "cells": [
+            cell("reference", [0, 0]),
+            cell("good", [0, 0]),
+            cell("fails", [1, 0]),  # lower IQM but a failure: not the best
+            cell("bound", [0, 0], ("d",)),
+            cell("bound_fails", [0, 1], ("d",)),
+        ],
+        "aggregates": [
+            agg("reference", 0.020),
+            agg("good", 0.004),
+            agg("fails", 0.001),
+            agg("bound", 0.003),
+            agg("bound_fails", 0.0001),
+        ],
+    }
+    (h,) = headroom(result)
+    assert (h["best_deployable"], h["best_privileged"]) == ("good", "bound")
+    assert h["captured"] == pytest.approx((0.020 - 0.004) / (0.020 - 0.003))
+    assert h["left"] == pytest.approx(-0.25)
+    result["controllers"].remove("reference")
+    assert headroom(result) == []  # no reference: no table
+
+
+def test_link_scenarios_feed_the_predictor_its_packet_age(tmp_path):
+    """The bench hands each agent the held packet's age; the stamped predictor reads it."""
+    sc = bs.get_suite("standard-v2").scenario("comm_jitter")
+    cfg = sc.env_config(1.0)
+    agent = bc.build(bc.BUILTIN["reference_predictor_stamped"], cfg, 2)
+    assert agent.policy.predictor.cfg.horizon == "age"
+    m = Measurement(sc, cfg, [1, 2])
+    for k in range(40):
+        m(np.full((2, 6 + 12 + 6), float(k)))
+        agent.observe_link(m.age)
+    np.testing.assert_array_equal(agent.policy.leader_age, m.age)
+    assert np.all((m.age >= 0.1 - 1e-12) & (m.age <= 0.3 + 1e-12))  # delay 0.1 + U[0, 0.2]
+    r = run_bench(
+        suite="standard-v2",
+        controllers=["reference_smooth", "reference_predictor"],
+        scenarios=["comm_dropout"],
+        seeds=[100001],
+        seconds=2.0,
+        out=tmp_path / "b",
+        workers=1,
+        plots=False,
+        progress=False,
+        stream=io.StringIO(),
+    )
+    fr = {c["controller"]: c["episodes"][0]["formation_rmse"] for c in r["cells"]}
+    assert fr["reference_smooth"] != fr["reference_predictor"]

@@ -18,6 +18,7 @@ from wmrf_env._validation import (
     check_range,
     from_mapping,
 )
+from wmrf_env.comm import LinkConfig
 from wmrf_env.disturbances import DisturbanceRanges
 from wmrf_env.params import RobotParams
 from wmrf_env.robots import ROBOT_MODELS, RobotModel, RobotSettings, make_robot
@@ -164,6 +165,8 @@ class FormationConfig:
     reward_effort_weight: float = 0.01
     plant: RobotParams = field(default_factory=RobotParams)
     lookahead: float = 1.0  # s, reference preview in the leader's observation
+    #: the leader -> follower link (delay, jitter, dropout; wmrf_env.comm); perfect by default
+    leader_link: LinkConfig = field(default_factory=LinkConfig)
 
     def __post_init__(self) -> None:
         check_int("n_followers", self.n_followers, 0, 64)
@@ -253,6 +256,10 @@ class FormationConfig:
             raise ValueError("disturbance_ranges must be a DisturbanceRanges")
         if not isinstance(self.velocity_loop, ATSMCConfig):
             raise ValueError("velocity_loop must be an ATSMCConfig")
+        if not isinstance(self.leader_link, LinkConfig):
+            raise ValueError(
+                f"leader_link must be a LinkConfig or a mapping, got {self.leader_link!r}"
+            )
 
     @property
     def resolved_step_dt(self) -> float:

@@ -42,6 +42,11 @@ LEADER_OBS = (
     "previous action 1",
     "episode time fraction t / episode_seconds",
 )
+#: A follower's observation. ``e_rho``, ``e_psi``, ``e_beta`` (its formation error) and
+#: ``v_l``, ``w_l`` are computed from the leader state the follower received over the env's
+#: leader link (``FormationConfig.leader_link``, :mod:`wmrf_env.comm`: delayed, jittered,
+#: dropped); with the default perfect link they are the current ones. The age of the held
+#: leader state is in each follower's info (``leader_age``, s).
 FOLLOWER_OBS = (
     "e_rho (m)",
     "e_psi (rad)",
@@ -169,9 +174,9 @@ class FormationPolicyBase(abc.ABC):
         out = self.physical(state, follower_view)
         return agent_actions(self.lscale, self.fscale, out, np.ndim(state) == 1)
 
-    def act_flat(self, state: np.ndarray) -> np.ndarray:
+    def act_flat(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
         """Actions concatenated in agent order (for ``FormationEnv`` / ``LeaderTrackingEnv``)."""
-        a = self(state)
+        a = self(state, follower_view)
         return np.concatenate([a[k] for k in self.agents], axis=-1)
 
 

@@ -419,7 +419,7 @@ class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.core.reset()
-        self.core.reference(self.env.unwrapped.full_state())
+        self.core.reference(self.env.unwrapped.full_state(), self.env.unwrapped.follower_view())
         return self._aug(obs), info
 
     def step(self, action):
@@ -433,7 +433,7 @@ class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
             r = float(self.core.reward(le["tracking_error"][None], np.array([le["t"]]))[0])
         info = dict(info, **{k: v[0] for k, v in rinfo.items()})
         if not (term or trunc):
-            self.core.reference(base.full_state())
+            self.core.reference(base.full_state(), base.follower_view())
         return self._aug(obs), r, term, trunc, info
 
 
@@ -483,7 +483,7 @@ class ResidualParallelEnv(BaseParallelWrapper):
     def reset(self, seed=None, options=None):
         obs, infos = self.env.reset(seed=seed, options=options)
         self.core.reset()
-        self.core.reference(self.env.unwrapped.full_state())
+        self.core.reference(self.env.unwrapped.full_state(), self.env.unwrapped.follower_view())
         return self._aug(obs), infos
 
     def step(self, actions):
@@ -504,7 +504,7 @@ class ResidualParallelEnv(BaseParallelWrapper):
         for i, a in enumerate(agents):
             infos[a] = dict(infos[a], **{k: v[0, i] for k, v in rinfo.items()})
         if self.env.agents:
-            self.core.reference(base.full_state())
+            self.core.reference(base.full_state(), base.follower_view())
         return self._aug(obs), rew, term, trunc, infos
 
     def full_state(self):
@@ -564,7 +564,7 @@ class ResidualVectorEnv(VectorWrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.core.reset()
-        self.core.reference(self.base.full_state())
+        self.core.reference(self.base.full_state(), self.base.follower_view())
         return self._aug(obs, _features(self.core)), info
 
     def step(self, actions):
@@ -586,7 +586,7 @@ class ResidualVectorEnv(VectorWrapper):
             fo = info["final_obs"]
             for i in idx:
                 fo[i] = np.concatenate([fo[i], before[i]])
-        self.core.reference(self.base.full_state())
+        self.core.reference(self.base.full_state(), self.base.follower_view())
         info.update(rinfo)
         return self._aug(obs, _features(self.core)), r, term, trunc, info
 

@@ -162,7 +162,7 @@ class SharedFollowerVecEnv(_Plumbing):
         return self.reset()
 
     def _reference(self) -> None:
-        acts = self.policy(self.venv.full_state())
+        acts = self.policy(self.venv.full_state(), self.venv.follower_view())
         self._ref = np.stack([acts[k] for k in self.policy.agents], axis=1)  # (B, 1+n, 2)
 
     def _follower_obs(self, full_obs: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:

@@ -120,6 +120,7 @@ class FormationVectorEnv(VectorEnv):
         }
         if self.task.n:
             info["formation_error"] = eng.formation_error().copy()
+            info["leader_age"] = self.task.link_age().copy()  # s, the followers' leader state
         if reasons is not None:
             r = np.array(reasons, dtype=object)
             info["termination_reason"] = r
@@ -209,6 +210,10 @@ class FormationVectorEnv(VectorEnv):
     def full_state(self) -> np.ndarray:
         """Global states (B, S) in float64, as ``FormationParallelEnv.full_state()``."""
         return self.task.state64()
+
+    def follower_view(self) -> np.ndarray:
+        """Global states (B, S) with the leader as the followers received it (the link)."""
+        return self.task.follower_view()
 
     def close_extras(self, **kwargs) -> None:
         pass

@@ -57,6 +57,7 @@ import numpy as np
 from baselines.classical import ClassicalConfig, ClassicalPolicy
 from baselines.mpc import MPCConfig
 from baselines.policy import ReferencePolicy
+from baselines.predictor import PredictorConfig
 from training import models as shipped_models
 from training.config import TrainConfig
 from training.stats_io import STATS_FILE
@@ -68,6 +69,7 @@ from wmrf_env.residual import ResidualController
 from wmrf_env.robots.atsmc import ATSMCConfig
 
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+PRIVILEGED = ("d", "disturbance")  # what a privileged reference may read from the simulator
 
 
 @dataclass(frozen=True)
@@ -81,8 +83,29 @@ class ReferenceOptions:
     follower_mpc: MPCConfig | None = None  # the followers' MPCs, if they differ from mpc
     lateral_integral: float = 0.0  # rad/s per m s, ReferencePolicy's integral action
     lateral_window: float = 0.1  # m, where it integrates
+    #: privileged (not deployable) knowledge read from the simulator: "d" (the leader MPC
+    #: predicts with the plant's true d), "disturbance" (the leader's torque adds the true
+    #: disturbance of the previous step); such controllers bound what a correction can reach
+    privileged: tuple[str, ...] = ()
+    #: the followers' leader predictor (baselines.predictor); None: they use what they receive
+    predictor: PredictorConfig | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.predictor, Mapping):
+            object.__setattr__(
+                self, "predictor", from_mapping(PredictorConfig, self.predictor, where="predictor")
+            )
+        elif not (self.predictor is None or isinstance(self.predictor, PredictorConfig)):
+            raise TypeError(
+                f"predictor must be a PredictorConfig or a mapping, got {self.predictor!r}"
+            )
+        priv = tuple(self.privileged)
+        bad = [p for p in priv if p not in PRIVILEGED]
+        if bad or len(set(priv)) != len(priv):
+            raise ValueError(
+                f"privileged must be distinct entries of {PRIVILEGED}, got {self.privileged!r}"
+            )
+        object.__setattr__(self, "privileged", priv)
         for name in ("mpc", "atsmc", "follower_mpc"):
             value = getattr(self, name)
             cls = ATSMCConfig if name == "atsmc" else MPCConfig
@@ -215,6 +238,70 @@ BUILTIN: dict[str, ControllerSpec] = {
                 ),
             )
         ),
+        *(
+            ControllerSpec(
+                name,
+                "reference",
+                {
+                    "atsmc": {"anti_windup": "projection", "boundary_layer": 0.05},
+                    "limits": True,
+                    "predictor": {"horizon": horizon, "accel_window": 0.1, "guard": 0.5},
+                },
+                text,
+            )
+            for name, horizon, text in (
+                (
+                    "reference_predictor",
+                    0.2,
+                    "reference_smooth whose followers extrapolate the leader they receive over "
+                    "the nominal 0.2 s delay (pose and velocity) and keep a 0.5 m gap behind it",
+                ),
+                (
+                    "reference_predictor_stamped",
+                    "age",
+                    "reference_predictor extrapolating over each packet's own age (its time "
+                    "stamp) instead of the nominal delay",
+                ),
+            )
+        ),
+        ControllerSpec(
+            "privileged_d_paper",
+            "reference",
+            {"mpc": {"include_d": True}, "privileged": ("d",)},
+            "NOT DEPLOYABLE: reference_d whose leader MPC predicts with the plant's true d",
+        ),
+        *(
+            ControllerSpec(
+                name,
+                "reference",
+                {
+                    "mpc": {"include_d": True, "Q": (10.0, 10.0, 1.0)},
+                    "follower_mpc": {},
+                    "atsmc": {
+                        "anti_windup": "projection",
+                        "boundary_layer": 0.05,
+                        "mu": (30000.0, 30000.0),
+                    },
+                    "limits": True,
+                    "privileged": priv,
+                },
+                text,
+            )
+            for name, priv, text in (
+                (
+                    "privileged_d",
+                    ("d",),
+                    "NOT DEPLOYABLE: reference_d_tuned whose leader MPC predicts with the "
+                    "plant's true d (a bound on velocity-level corrections)",
+                ),
+                (
+                    "privileged_d_disturbance",
+                    ("d", "disturbance"),
+                    "NOT DEPLOYABLE: privileged_d plus a feed-forward of the leader's true "
+                    "disturbance of the previous step",
+                ),
+            )
+        ),
         ControllerSpec(
             "reference_no_comp",
             "reference",
@@ -225,8 +312,15 @@ BUILTIN: dict[str, ControllerSpec] = {
     )
 }
 #: the default list: every built-in but the leader-only retunes (on request: they take a
-#: third longer and lose formations, see docs/benchmark.md)
-ON_REQUEST = ("reference_tuned", "reference_d_tuned", "reference_d_integral_tuned")
+#: third longer and lose formations, see docs/benchmark.md) and the privileged bounds
+ON_REQUEST = (
+    "reference_tuned",
+    "reference_d_tuned",
+    "reference_d_integral_tuned",
+    "privileged_d_paper",
+    "privileged_d",
+    "privileged_d_disturbance",
+)
 DEFAULT_CONTROLLERS = tuple(n for n in BUILTIN if n not in ON_REQUEST)
 
 
@@ -302,6 +396,18 @@ class Agent(abc.ABC):
     def act(self, state: np.ndarray, follower_view: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Normalised actions ``(B, 2 (1 + n))`` in agent order."""
 
+    #: privileged (not deployable) knowledge the agent reads from the simulator, a subset of
+    #: :data:`PRIVILEGED`; the runner calls :meth:`give_privileged` before every ``act``
+    privileged: tuple[str, ...] = ()
+
+    def give_privileged(self, d: np.ndarray, disturbance: np.ndarray) -> None:
+        """The plant's true leader offset ``d`` (B,) m and last disturbance (B, 2) N."""
+        return None
+
+    def observe_link(self, age: np.ndarray) -> None:
+        """How old the leader state in ``follower_view`` is (B,) s; called before ``act``."""
+        return None
+
     def estimate(self) -> np.ndarray | None:
         """The leader's disturbance estimate ``F^`` (B, 2) N, or None."""
         return None
@@ -329,11 +435,27 @@ class ReferenceAgent(Agent):
             follower_mpc=options.follower_mpc,
             lateral_integral=options.lateral_integral,
             lateral_window=options.lateral_window,
+            predictor=options.predictor,
         )
         self.n = cfg.n_followers
         self.has_estimate = options.compensation and bool(torque_mask(cfg)[0])
+        self.privileged = options.privileged
+        if "disturbance" in self.privileged and not torque_mask(cfg)[0]:
+            raise ValueError("privileged 'disturbance' needs a torque-mode leader")
+        self.u_max = np.asarray(cfg.u_max, dtype=float)
+        self._ff: np.ndarray | None = None
+
+    def observe_link(self, age):
+        self.policy.leader_age = np.asarray(age, dtype=float)
+
+    def give_privileged(self, d, disturbance):
+        if "d" in self.privileged:
+            self.policy.leader_d = np.array(d, dtype=float)
+        if "disturbance" in self.privileged:
+            self._ff = np.asarray(disturbance, dtype=float) / self.u_max
 
     def reset(self) -> None:
+        self._ff = None
         self.policy.reset()
         self.policy.ctrl.leader_mpc.diagnostics.clear()
         if self.policy.ctrl.follower_mpc is not None:
@@ -343,7 +465,10 @@ class ReferenceAgent(Agent):
         return _flat(self.policy(state, follower_view), self.policy.agents)
 
     def act(self, state, follower_view, obs):
-        return self.reference_actions(state, follower_view)
+        a = self.reference_actions(state, follower_view)
+        if self._ff is not None:  # the leader's torque entries, as a residual with alpha 1
+            a[:, :2] = np.clip(a[:, :2] + self._ff, -1.0, 1.0)
+        return a
 
     def estimate(self):
         if not self.has_estimate:

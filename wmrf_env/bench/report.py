@@ -170,6 +170,88 @@ TABLE = (  # (metric, header, scale, statistic)
 )
 
 
+def is_privileged(cell: dict) -> bool:
+    """Whether the cell's controller reads privileged (not deployable) simulator values."""
+    opts = (cell.get("controller_spec") or {}).get("options")
+    return bool(isinstance(opts, dict) and opts.get("privileged"))
+
+
+def headroom(result: dict) -> list[dict]:
+    """Per scenario: ``reference`` -> best deployable -> best privileged leader RMSE (IQM).
+
+    The best of a group is its controller with the fewest failed episodes in the scenario,
+    then the lowest leader-RMSE IQM. Empty unless the run has ``reference`` and at least one
+    privileged controller. ``captured`` is what the best deployable gained of the whole gain
+    ``reference -> privileged``; ``left`` is the privileged bound's change vs the best
+    deployable (negative: headroom a deployable controller has not reached).
+    """
+    idx = {(r["controller"], r["scenario"], r["metric"]): r for r in result["aggregates"]}
+    cells = {(c["controller"], c["scenario"]): c for c in result["cells"]}
+    out: list[dict] = []
+    if "reference" not in result["controllers"]:
+        return out
+    for s in result["scenarios"]:
+        group: dict[bool, list[tuple[int, float, str]]] = {False: [], True: []}
+        for c in result["controllers"]:
+            cell, r = cells.get((c, s)), idx.get((c, s, "leader_rmse"))
+            if cell is None or r is None or not r["n"]:
+                continue
+            k = sum(bool(e["failed"]) for e in cell["episodes"])
+            group[is_privileged(cell)].append((k, float(r["iqm"]), c))
+        ref = idx.get(("reference", s, "leader_rmse"))
+        if ref is None or not group[True] or not group[False]:
+            continue
+        k_d, best_d, name_d = min(group[False])
+        k_p, best_p, name_p = min(group[True])
+        r0 = float(ref["iqm"])
+        out.append(
+            dict(
+                scenario=s,
+                reference=r0,
+                best_deployable=name_d,
+                deployable=best_d,
+                deployable_failures=k_d,
+                best_privileged=name_p,
+                privileged=best_p,
+                privileged_failures=k_p,
+                captured=(r0 - best_d) / (r0 - best_p) if r0 != best_p else float("nan"),
+                left=(best_p - best_d) / best_d if best_d else float("nan"),
+            )
+        )
+    return out
+
+
+def _headroom_lines(result: dict) -> list[str]:
+    rows = headroom(result)
+    if not rows:
+        return []
+    lines = [
+        "## Leader headroom (leader RMSE IQM, mm)",
+        "",
+        "reference -> best deployable -> best privileged (not deployable: reads the "
+        "simulator's true values) per scenario; the best of a group has the fewest failures, "
+        "then the lowest IQM. Captured: the share of the gain reference -> privileged that "
+        "the best deployable reaches.",
+        "",
+        "| scenario | reference | best deployable | best privileged | privileged vs "
+        "deployable | captured |",
+        "|---|---|---|---|---|---|",
+    ]
+    for h in rows:
+        fd = f", {h['deployable_failures']} failed" if h["deployable_failures"] else ""
+        fp = f", {h['privileged_failures']} failed" if h["privileged_failures"] else ""
+        cap = h["captured"]
+        lines.append(
+            f"| {h['scenario']} | {_fmt(h['reference'], 1e3)} | "
+            f"{_fmt(h['deployable'], 1e3)} ({h['best_deployable']}{fd}) | "
+            f"{_fmt(h['privileged'], 1e3)} ({h['best_privileged']}{fp}) | "
+            f"{100 * h['left']:+.1f} % | "
+            + (f"{100 * cap:.0f} %" if math.isfinite(cap) else "-")
+            + " |"
+        )
+    return lines + [""]
+
+
 def markdown(result: dict) -> str:
     rows = result["aggregates"]
     idx = {(r["controller"], r["scenario"], r["metric"]): r for r in rows}
@@ -210,6 +292,7 @@ def markdown(result: dict) -> str:
             vals = [_cell(idx.get((c, s, metric)), scale, ci=False) for s in cols]
             lines.append(f"| {c} | " + " | ".join(vals) + " |")
         lines.append("")
+    lines += _headroom_lines(result)
     pooled = len(held) > 1
     lines += [
         "## Failures (diverged or raised / episodes)",

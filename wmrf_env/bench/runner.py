@@ -13,7 +13,6 @@ import hashlib
 import json
 import time
 import traceback
-from collections import deque
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -24,6 +23,7 @@ from wmrf_env._io import jsonable
 from wmrf_env.bench.controllers import ControllerSpec, build
 from wmrf_env.bench.metrics import episode_metrics, floor_failure
 from wmrf_env.bench.suites import Scenario, get_suite, suite_hash
+from wmrf_env.comm import LeaderLink
 from wmrf_env.dynamics import POSE, VEL, XY
 from wmrf_env.formation import formation_to_pose
 from wmrf_env.interface import StateLayout
@@ -63,13 +63,14 @@ def make_cell(suite, scenario: Scenario, spec: ControllerSpec, seeds, seconds) -
 
 
 class Measurement:
-    """What the controllers read: the true state plus sensor noise, and a delayed leader.
+    """What the controllers read: the true state plus sensor noise, and the leader's link.
 
     Noise (std ``state_noise`` on ``[x, y]``, ``theta`` and ``[v, w]`` of every robot) is
     drawn from one Generator per episode, seeded from the episode seed, so a cell is
-    reproducible. The delayed leader, the followers' copy of the leader ``comm_delay`` old, is
-    the measured leader state ``D = comm_delay / step_dt`` steps earlier (the first measurement
-    until ``D`` steps have passed).
+    reproducible. The followers' copy of the leader comes over the scenario's link
+    (:class:`~wmrf_env.comm.LeaderLink`: the measured leader state, ``comm_delay`` late, with
+    the scenario's jitter and dropout, drawn from a second Generator per episode); ``age`` is
+    how old each episode's held packet is (s).
     """
 
     def __init__(self, scenario: Scenario, cfg, seeds) -> None:
@@ -79,8 +80,11 @@ class Measurement:
         self.cols = (6 * np.arange(R)[:, None] + np.array([0, 1, 2, 4, 5])).ravel()
         self.noisy = bool(np.any(self.sigma > 0))
         self.rngs = [np.random.default_rng([int(s), 0x5E45]) for s in seeds]
-        self.D = int(round(scenario.comm_delay / cfg.resolved_step_dt))
-        self.buf: deque = deque(maxlen=self.D + 1)
+        self.link_rngs = [np.random.default_rng([int(s), 0x11CC]) for s in seeds]
+        link = scenario.link()
+        self.link = None if link.perfect else LeaderLink(link, cfg.resolved_step_dt, len(seeds), 6)
+        self.age = np.zeros(len(seeds))
+        self._started = False
 
     def __call__(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = state
@@ -88,11 +92,17 @@ class Measurement:
             m = state.copy()
             noise = np.stack([g.normal(0.0, 1.0, self.cols.size) for g in self.rngs])
             m[:, self.cols] += noise * self.sigma
-        if not self.D:
+        if self.link is None:
             return m, m
-        self.buf.append(m[:, LEADER].copy())
         fv = m.copy()
-        fv[:, LEADER] = self.buf[0]
+        if not self._started:
+            for b, g in enumerate(self.link_rngs):
+                self.link.reset(g, [b], m[b, LEADER])
+            self._started = True
+            fv[:, LEADER] = self.link.held
+        else:
+            fv[:, LEADER] = self.link.send(m[:, LEADER])
+        self.age = self.link.age
         return m, fv
 
 
@@ -120,10 +130,14 @@ def _simulate(cell: Cell) -> tuple[list[dict], dict]:
         "pd": np.zeros((K, B, n, 2)),
     }
     has_est = True
+    true_d = np.broadcast_to(np.asarray(eng.leader_d(), dtype=float).reshape(-1), (B,))
 
     def act(k: int, obs) -> np.ndarray:
         nonlocal has_est
         s_meas, fview = meas(venv.full_state())
+        agent.observe_link(meas.age)
+        if agent.privileged:  # a non-deployable bound: the simulator's true values
+            agent.give_privileged(true_d, rec["F"][k - 1] if k else np.zeros((B, 2)))
         a = agent.act(s_meas, fview, obs)
         est = agent.estimate()
         if est is None:

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from wmrf_env._validation import check_nonnegative, check_positive, parse_seeds, validate_seeds
+from wmrf_env.comm import LinkConfig
 from wmrf_env.config import make_config
 
 __all__ = ["parse_seeds", "validate_seeds"]  # re-exported: they live with the validators
@@ -43,18 +44,24 @@ class Scenario:
     skip_seconds: float = 5.0  # transient excluded from RMSE / max / effort metrics
     state_noise: tuple = (0.0, 0.0, 0.0)  # std of the measured [position m, heading rad, velocity]
     comm_delay: float = 0.0  # s, age of the leader state the followers receive
+    comm_jitter: float = 0.0  # s, extra latency per packet ~ U[0, comm_jitter]
+    comm_dropout: float = 0.0  # probability that a leader packet is lost
     deterministic: bool = False  # every seed gives the same episode (one seed suffices)
     held_out: bool = True  # not the training distribution
 
     def __post_init__(self) -> None:
         check_positive("seconds", self.seconds)
         check_nonnegative("skip_seconds", self.skip_seconds)
-        check_nonnegative("comm_delay", self.comm_delay)
+        self.link()  # validates comm_delay, comm_jitter, comm_dropout
         if len(self.state_noise) != 3:
             raise ValueError(f"state_noise must have 3 entries, got {self.state_noise!r}")
         for i, x in enumerate(self.state_noise):
             check_nonnegative(f"state_noise[{i}]", x)
         object.__setattr__(self, "seeds", validate_seeds(self.seeds, f"scenario {self.name!r}"))
+
+    def link(self) -> LinkConfig:
+        """The leader -> follower link of this scenario (:mod:`wmrf_env.comm`)."""
+        return LinkConfig(delay=self.comm_delay, jitter=self.comm_jitter, dropout=self.comm_dropout)
 
     def env_config(self, seconds: float | None = None):
         """The :class:`~wmrf_env.config.FormationConfig` of this scenario."""
@@ -165,6 +172,58 @@ def _standard_v1() -> Suite:
     )
 
 
+COMM_SEEDS = tuple(range(100_000, 100_030))  # 30 held-out seeds per link condition
+
+
+def _standard_v2() -> Suite:
+    """standard-v1's scenarios, ``comm_delay`` on 30 seeds, and five held-out link conditions."""
+    v1 = _standard_v1()
+    keep = [sc for sc in v1.scenarios if sc.name != "comm_delay"]
+    S = COMM_SEEDS
+    link = (
+        Scenario(
+            "comm_delay",
+            "The followers receive the leader's state 0.2 s late (two MPC periods); 30 seeds.",
+            {"preset": "random"},
+            S,
+            comm_delay=0.2,
+        ),
+        *(
+            Scenario(
+                f"comm_delay_{ms}ms",
+                f"As comm_delay with a {ms} ms delay.",
+                {"preset": "random"},
+                S,
+                comm_delay=ms / 1000.0,
+            )
+            for ms in (100, 300, 400)
+        ),
+        Scenario(
+            "comm_jitter",
+            "A jittered delay: 0.1 s plus U[0, 0.2] s per packet (packets may overtake).",
+            {"preset": "random"},
+            S,
+            comm_delay=0.1,
+            comm_jitter=0.2,
+        ),
+        Scenario(
+            "comm_dropout",
+            "A 0.2 s delay and 80 % of the leader's packets lost (the last one is held).",
+            {"preset": "random"},
+            S,
+            comm_delay=0.2,
+            comm_dropout=0.8,
+        ),
+    )
+    return Suite(
+        "standard",
+        2,
+        "standard-v1's scenarios, comm_delay on 30 seeds, and five held-out link conditions "
+        "(delays of 0.1, 0.3 and 0.4 s, a jittered delay, packet dropout).",
+        (*keep, *link),
+    )
+
+
 def _smoke_v1() -> Suite:
     return Suite(
         "smoke",
@@ -202,13 +261,14 @@ def _smoke_v1() -> Suite:
     )
 
 
-SUITES: dict[str, Suite] = {s.id: s for s in (_standard_v1(), _smoke_v1())}
-LATEST: dict[str, str] = {"standard": "standard-v1", "smoke": "smoke-v1"}
+SUITES: dict[str, Suite] = {s.id: s for s in (_standard_v1(), _standard_v2(), _smoke_v1())}
+LATEST: dict[str, str] = {"standard": "standard-v2", "smoke": "smoke-v1"}
 DEFAULT_SUITE = "standard"
 
 # SHA-256 of each suite's canonical JSON, recorded when the version was frozen.
 FROZEN: dict[str, str] = {
     "standard-v1": "097ece94eb5322128132099a3445f803129c602026d8083e258b59b25752faf4",
+    "standard-v2": "21e105594c9194cb326488a2fc9b7674dd22cda2e1a2122e44cbf605933839e1",
     "smoke-v1": "350b12eaac985e36437190b85f751927057dc71180f5b2bd3d9ec479b684b096",
 }
 
@@ -219,7 +279,10 @@ ADDED_FIELDS: dict[str, Any] = {
     "leader_robot": None,
     "follower_robot": None,
     "limit_tracked_torque": True,
+    "leader_link": asdict(LinkConfig()),
 }
+#: Scenario fields added after standard-v1 was frozen, left out the same way.
+ADDED_SCENARIO_FIELDS: dict[str, Any] = {"comm_jitter": 0.0, "comm_dropout": 0.0}
 
 
 def _canonical_config(cfg) -> dict:
@@ -237,6 +300,10 @@ def canonical_json(suite: Suite) -> str:
     also breaks the freeze.
     """
     data = asdict(suite)
+    for sc in data["scenarios"]:
+        for k, default in ADDED_SCENARIO_FIELDS.items():
+            if sc.get(k, default) == default:
+                sc.pop(k, None)
     data["resolved"] = {s.name: _canonical_config(s.env_config()) for s in suite.scenarios}
     return json.dumps(data, sort_keys=True, separators=(",", ":"), default=repr)
 

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from wmrf_env.comm import LeaderLink
 from wmrf_env.config import FormationConfig
 from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.engine import FormationEngine
-from wmrf_env.formation import formation_to_pose
+from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation
 from wmrf_env.interface import (
     FOLLOWER_OBS,
     LEADER_OBS,
@@ -54,11 +55,19 @@ class FormationTask:
         self.layout = StateLayout(self.n)
         self.state_dim = self.layout.dim
         self.max_steps = cfg.max_steps  # truncation; a time-limit wrapper may lower it
+        # the followers' copy of the leader (None: a perfect link, they see the true leader)
+        self.link = (
+            None
+            if cfg.leader_link.perfect or not self.n
+            else LeaderLink(cfg.leader_link, self.engine.dt, batch, self.engine.leader.shape[1])
+        )
 
     # -- reset / step ----------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, idx=None) -> None:
         self.engine.reset(rng, idx)
         sel = slice(None) if idx is None else idx
+        if self.link is not None:
+            self.link.reset(rng, idx, self.engine.leader[sel])
         self.prev_action[sel] = 0.0
         self.steps[sel] = 0
         self.clipped[sel] = False
@@ -83,6 +92,8 @@ class FormationTask:
             self.engine.restore_rows(snap, bad)
             for b in bad:
                 reasons[b] = "non_finite_state"
+        if self.link is not None:
+            self.link.send(self.engine.leader)
         e = self.engine.leader_error()
         fe = self.engine.formation_error()
         rho = self.engine.formation()[..., 0]
@@ -137,9 +148,16 @@ class FormationTask:
         lo[:, 11] = eng.t / cfg.episode_seconds
         fo = np.empty((self.B, self.n, len(FOLLOWER_OBS)))
         if self.n:
-            fo[..., 0:3] = eng.formation_error()
+            seen = self.seen_leader()
+            if self.link is None:
+                fo[..., 0:3] = eng.formation_error()
+            else:  # the formation relative to the leader the followers received
+                X = poses_to_formation(
+                    seen[:, None, POSE], eng.followers[..., POSE], eng.leader_d()
+                )
+                fo[..., 0:3] = formation_error(X, eng.slots[None])
             fo[..., 3:5] = eng.followers[..., VEL]
-            fo[..., 5:7] = eng.leader[:, None, VEL]
+            fo[..., 5:7] = seen[:, None, VEL]
             fo[..., 7:10] = eng.slots[None]
             fo[..., 10:12] = self.prev_action[:, 1:]
         if cfg.obs_noise > 0.0 and rng is not None:
@@ -170,6 +188,25 @@ class FormationTask:
         parts = [eng.leader, eng.followers.reshape(self.B, -1), ref.pose, ref.vel, eng.t[:, None]]
         return np.concatenate(parts, axis=-1)
 
+    def seen_leader(self) -> np.ndarray:
+        """The leader's state block as the followers hold it (B, 6): over the link, if any."""
+        return self.engine.leader if self.link is None else self.link.held
+
+    def follower_view(self) -> np.ndarray:
+        """The global state (float64) with the leader's block as the followers received it.
+
+        Pass it as ``follower_view`` to the reference policy; without a link it equals
+        :meth:`state64`.
+        """
+        s = self.state64()
+        if self.link is not None:
+            s[:, self.layout.leader] = self.link.held
+        return s
+
+    def link_age(self) -> np.ndarray:
+        """How old the leader state the followers hold is (s): (B,), zeros without a link."""
+        return np.zeros(self.B) if self.link is None else self.link.age
+
     def infos(self, reasons: list[str] | None = None) -> list[dict[str, dict]]:
         """Per env: agent -> info dict (true disturbance, errors, applied inputs)."""
         eng = self.engine
@@ -177,6 +214,7 @@ class FormationTask:
         X = eng.formation()
         fe = eng.formation_error()
         st = eng.stats
+        age = self.link_age()
         out = []
         for b in range(self.B):
             d = {
@@ -199,6 +237,7 @@ class FormationTask:
                     "applied_input": st.follower_u[b, i].copy(),
                     "command": self.fscale.to_physical(self.prev_action[b, 1 + i]),
                     "action_clipped": bool(self.clipped[b, 1 + i]),
+                    "leader_age": float(age[b]),
                 }
             if reasons is not None and reasons[b]:
                 for v in d.values():

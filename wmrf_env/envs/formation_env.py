@@ -187,11 +187,16 @@ class FormationParallelEnv(ParallelEnv):
 
     | follower index | meaning (unit) |
     |---|---|
-    | 0-2 | ``X - X^d``: e_rho (m), e_psi (rad), e_beta (rad) |
+    | 0-2 | ``X - X^d``: e_rho (m), e_psi, e_beta (rad), to the leader as received |
     | 3, 4 | own ``v`` (m/s), ``w`` (rad/s) |
-    | 5, 6 | leader's ``v``, ``w`` (as communicated) |
+    | 5, 6 | leader's ``v``, ``w`` (as received over the link) |
     | 7-9 | desired slot rho_d (m), psi_d, beta_d (rad) |
     | 10, 11 | previous action |
+
+    The link is ``leader_link`` (:mod:`wmrf_env.comm`: delay, jitter, dropout); the default is
+    perfect, and then entries 0-2 and 5, 6 are the current ones. Each follower's info has
+    ``leader_age`` (s), the age of the leader state it holds; ``follower_view()`` is the global
+    state with the leader's block as the followers hold it.
 
     ``obs_noise`` adds Gaussian noise of that std to every component; values are clipped to
     +/-1e4 (reached only by diverging episodes). ``state()`` (with
@@ -342,6 +347,14 @@ class FormationParallelEnv(ParallelEnv):
         """``state()`` in float64 (what controllers such as the reference policy read)."""
         return self.task.state64()[0]
 
+    def follower_view(self) -> np.ndarray:
+        """``full_state()`` with the leader as the followers received it over the leader link.
+
+        Pass it as the reference policy's ``follower_view``; equal to ``full_state()`` with
+        the default perfect link.
+        """
+        return self.task.follower_view()[0]
+
     def render(self):
         return self._renderer.render()
 
@@ -404,6 +417,14 @@ class _GymBase(gym.Env, abc.ABC):
     def full_state(self) -> np.ndarray:
         """``state()`` in float64 (what controllers such as the reference policy read)."""
         return self.task.state64()[0]
+
+    def follower_view(self) -> np.ndarray:
+        """``full_state()`` with the leader as the followers received it over the leader link.
+
+        Pass it as the reference policy's ``follower_view``; equal to ``full_state()`` with
+        the default perfect link.
+        """
+        return self.task.follower_view()[0]
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -1,0 +1,186 @@
+"""The leader -> follower link (wmrf_env.comm) and its use in the envs and the bench."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from wmrf_env.comm import LeaderLink, LinkConfig
+from wmrf_env.config import make_config
+from wmrf_env.vector import FormationVectorEnv
+
+
+def _naive(cfg: LinkConfig, dt: float, seed: int, steps: int, first: float):
+    """An independent model of the link: every packet's arrival, then the newest arrived.
+
+    It draws what LeaderLink draws, in the same order: per episode the child seed and the
+    ranges, per packet ``(jitter, loss)`` uniforms.
+    """
+    g0 = np.random.default_rng(seed)
+    g = np.random.default_rng(int(g0.integers(0, 2**63))) if cfg.random else None
+    par = {}
+    for name in ("delay", "jitter", "dropout"):
+        lo, hi = cfg.range(name)
+        par[name] = lo if lo == hi or g is None else float(g.uniform(lo, hi))
+    arrivals = [0.0]  # packet 0 is known at once
+    held, out, ages = 0, [], []
+    for k in range(1, steps + 1):
+        lat, lost = par["delay"], False
+        if g is not None:
+            u = g.random(2)
+            lat += par["jitter"] * u[0]
+            lost = u[1] < par["dropout"]
+        arrivals.append(np.inf if lost else k + lat / dt)
+        arrived = [j for j in range(k + 1) if arrivals[j] <= k + 1e-9]
+        held = max([held, *arrived])
+        out.append(first + held)  # packet j carries the value first + j
+        ages.append((k - held) * dt)
+    return np.array(out), np.array(ages), par
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        LinkConfig(delay=0.2),
+        LinkConfig(delay=0.13, jitter=0.07),
+        LinkConfig(delay=0.1, jitter=0.25, dropout=0.3),
+        LinkConfig(delay=(0.05, 0.4), jitter=(0.0, 0.1), dropout=(0.0, 0.5)),
+    ],
+)
+def test_link_matches_an_independent_packet_model(cfg):
+    dt, steps, B = 0.01, 300, 3
+    link = LeaderLink(cfg, dt, B, 6)
+    for b in range(B):
+        link.reset(np.random.default_rng(10 + b), [b], np.full(6, 100.0 * b))
+    got, ages = [], []
+    for k in range(1, steps + 1):
+        leader = 100.0 * np.arange(B)[:, None] + np.full((B, 6), float(k))
+        got.append(link.send(leader)[:, 0])
+        ages.append(link.age.copy())
+    got, ages = np.array(got), np.array(ages)
+    for b in range(B):
+        want, want_age, par = _naive(cfg, dt, 10 + b, steps, 100.0 * b)
+        np.testing.assert_array_equal(got[:, b], want)
+        np.testing.assert_allclose(ages[:, b], want_age)
+        assert link.delay[b] == par["delay"] and link.dropout[b] == par["dropout"]
+
+
+def test_fixed_delay_is_exactly_that_many_steps_late():
+    link = LeaderLink(LinkConfig(delay=0.05), 0.01, 1, 1)
+    link.reset(None, None, np.zeros((1, 1)))
+    seen = [link.send(np.array([[float(k)]]))[0, 0] for k in range(1, 12)]
+    assert seen == [0, 0, 0, 0, 0, 1, 2, 3, 4, 5, 6]
+    assert link.age[0] == pytest.approx(0.05)
+
+
+def _run(cfg: LinkConfig, steps: int = 3000, dt: float = 0.01):
+    link = LeaderLink(cfg, dt, 1, 1)
+    link.reset(np.random.default_rng(0), None, np.zeros((1, 1)))
+    seen, ages = [], []
+    for k in range(1, steps + 1):
+        seen.append(link.send(np.array([[float(k)]]))[0, 0])
+        ages.append(link.age[0])
+    return np.array(seen), np.array(ages)
+
+
+def test_jitter_never_arrives_early_nor_later_than_its_bound():
+    seen, ages = _run(LinkConfig(delay=0.1, jitter=0.1))
+    assert np.all(np.diff(seen) >= 0)  # the newest packet by stamp, never an older one
+    assert np.all(ages[10:] >= 0.1 - 1e-12) and np.all(ages <= 0.2 + 1e-12)
+    assert len(np.unique(np.round(ages[10:], 6))) > 5  # the age does vary
+
+
+def test_dropout_holds_the_last_packet():
+    seen, ages = _run(LinkConfig(delay=0.1, dropout=0.5))
+    new = np.diff(seen) > 0
+    assert 0.45 < new.mean() < 0.55  # about half the packets get through
+    assert np.all(ages[10:] >= 0.1 - 1e-12) and ages.max() > 0.15  # held through the losses
+    assert np.all(seen[1:][~new] == seen[:-1][~new])
+
+
+def test_link_config_is_validated_by_name():
+    with pytest.raises(ValueError, match="delay must lie in"):
+        LinkConfig(delay=-0.1)
+    with pytest.raises(ValueError, match="dropout must lie in"):
+        LinkConfig(dropout=1.0)
+    with pytest.raises(ValueError, match="jitter must be a number or a"):
+        LinkConfig(jitter="a lot")
+    with pytest.raises(ValueError, match="delay must lie in .* lo <= hi"):
+        LinkConfig(delay=(0.3, 0.1))
+    assert LinkConfig(delay=[0.2, 0.2]).delay == 0.2  # a degenerate range is a number
+    assert LinkConfig().perfect and not LinkConfig(delay=0.1).random
+    with pytest.raises(ValueError, match="leader_link"):
+        make_config(leader_link=0.2)
+    cfg = make_config(leader_link={"delay": 0.2, "dropout": 0.1})
+    assert cfg.leader_link == LinkConfig(delay=0.2, dropout=0.1)
+    with pytest.raises(ValueError, match="unknown key"):
+        make_config(leader_link={"latency": 0.2})
+
+
+def _vec(link: LinkConfig, seeds, **kw):
+    cfg = make_config("random", leader_link=link, episode_seconds=3.0, **kw)
+    v = FormationVectorEnv(len(seeds), view="formation", config=cfg)
+    obs, info = v.reset(seed=list(seeds))
+    return v, obs
+
+
+def test_followers_observe_the_delayed_leader_and_the_rest_is_unchanged():
+    """Oracle: the link changes only the followers' leader-dependent entries, by the formation
+    relative to the leader state D steps old; the dynamics under the same actions are equal."""
+    seeds = [4, 5]
+    v0, o0 = _vec(LinkConfig(), seeds)
+    v1, o1 = _vec(LinkConfig(delay=0.3), seeds)  # 3 steps of 0.1 s
+    np.testing.assert_array_equal(o0, o1)  # at reset both hold the initial leader
+    rng = np.random.default_rng(0)
+    leaders = [v0.full_state()[:, :6]]
+    for k in range(1, 8):
+        a = rng.uniform(-1, 1, (2, v0.single_action_space.shape[0]))
+        o0, *_, i0 = v0.step(a)
+        o1, *_, i1 = v1.step(a)
+        np.testing.assert_array_equal(v0.full_state(), v1.full_state())
+        leaders.append(v0.full_state()[:, :6])
+        seen = leaders[max(0, k - 3)]
+        np.testing.assert_array_equal(v1.follower_view()[:, :6], seen)
+        np.testing.assert_array_equal(v1.follower_view()[:, 6:], v1.full_state()[:, 6:])
+        np.testing.assert_array_equal(v0.follower_view(), v0.full_state())
+        np.testing.assert_allclose(i1["leader_age"], min(k, 3) * 0.1)
+        np.testing.assert_array_equal(i0["leader_age"], 0.0)
+        lead = 12  # the leader's observation comes first in the formation view
+        np.testing.assert_array_equal(o0[:, :lead], o1[:, :lead])
+        f0, f1 = o0[:, lead:].reshape(2, 2, 12), o1[:, lead:].reshape(2, 2, 12)
+        np.testing.assert_array_equal(f0[..., 3:5], f1[..., 3:5])
+        np.testing.assert_array_equal(f0[..., 7:], f1[..., 7:])
+        np.testing.assert_allclose(f1[..., 5:7], np.repeat(seen[:, None, 4:6], 2, 1), rtol=1e-6)
+        if k > 3:
+            assert not np.array_equal(f0[..., 0:3], f1[..., 0:3])
+
+
+def test_random_link_is_reproducible_per_seed_and_leaves_the_dynamics_alone():
+    link = LinkConfig(delay=(0.1, 0.4), jitter=0.1, dropout=0.2)
+    a, _ = _vec(link, [7, 8])
+    b, _ = _vec(link, [7, 9])
+    assert a.task.link.delay[0] == b.task.link.delay[0]  # the same seed draws the same link
+    assert a.task.link.delay[1] != b.task.link.delay[1]
+    plain, _ = _vec(LinkConfig(), [7, 8])
+    np.testing.assert_array_equal(a.full_state(), plain.full_state())  # same episode draws
+    z = np.zeros((2, a.single_action_space.shape[0]))
+    for _ in range(5):
+        a.step(z)
+        plain.step(z)
+    np.testing.assert_array_equal(a.full_state(), plain.full_state())
+
+
+def test_single_env_follower_view_and_bench_link():
+    from wmrf_env import formation_v1
+
+    env = formation_v1.parallel_env(leader_link={"delay": 0.35})  # 0.1 s steps
+    env.reset(seed=3)
+    s0 = env.full_state()
+    for _ in range(3):
+        env.step({a: np.zeros(2) for a in env.agents})
+    np.testing.assert_array_equal(env.follower_view()[:6], s0[:6])
+    assert not np.array_equal(env.full_state()[:6], s0[:6])
+    assert env.unwrapped.task.engine.dt == 0.1
+    assert dataclasses.asdict(env.unwrapped.config.leader_link)["delay"] == 0.35
