@@ -31,7 +31,7 @@ from baselines.reference import ReferenceController
 from wmrf_env._validation import check_nonnegative
 from wmrf_env.config import FormationConfig
 from wmrf_env.dynamics import POSE, THETA, VEL, Z
-from wmrf_env.interface import FormationPolicyBase
+from wmrf_env.interface import FormationPolicyBase, torque_mask
 from wmrf_env.interface import agent_actions as _agent_actions
 from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
 from wmrf_env.robots.velocity_loop import ramp
@@ -136,9 +136,17 @@ class ReferencePolicy(FormationPolicyBase):
         self.leader_d: np.ndarray | None = None
         if predictor is not None and not isinstance(predictor, PredictorConfig):
             raise TypeError(f"predictor must be a PredictorConfig or None, got {predictor!r}")
-        self.predictor = None if predictor is None else LeaderPredictor(predictor, dt, batch)
-        #: (B,) s, the age of the leader state the followers hold (for horizon="age")
+        self.predictor = (
+            None if predictor is None else LeaderPredictor(predictor, dt, batch, cfg.plant.d)
+        )
+        #: (B,) s, the age of the leader state the followers hold (for horizon="age"); set
+        #: it before each call (``env.link_age()``); a full ``reset()`` clears it
         self.leader_age: np.ndarray | None = None
+        if predictor is not None and predictor.guard > 0 and torque_mask(cfg)[1:].any():
+            raise ValueError(
+                "predictor.guard caps velocity commands: it needs velocity-commanded followers, "
+                f"got follower_action={cfg.follower_action!r}"
+            )
         self.decimation = int(round(cfg.T / dt))
         self.atsmc = ATSMC(cfg.plant.inertia_diag, atsmc)
         self.reset()
@@ -159,6 +167,7 @@ class ReferencePolicy(FormationPolicyBase):
             self.vd = np.zeros((B, R, 2))  # the latest (ramped, offset) velocity command
             if self.predictor is not None:
                 self.predictor.reset()
+            self.leader_age = None
             return
         envs = np.atleast_1d(np.asarray(envs))
         self.ctrl.reset_rows(envs)
@@ -289,6 +298,7 @@ def rollout(env, policy: ReferencePolicy, seed: int | None = None, max_steps: in
     reason = ""
     k = 0
     while env.agents and (max_steps is None or k < max_steps):
+        policy.leader_age = env.link_age()
         acts = policy(env.full_state(), env.follower_view())
         _, rew, _, _, infos = env.step(acts)
         li = infos["leader_0"]

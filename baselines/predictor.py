@@ -5,11 +5,12 @@ Over a delayed link (:mod:`wmrf_env.comm`) the followers hold a leader state tha
 MPCs read it:
 
 * the velocity ``[v, w]`` by its recent rate of change: ``v^ = v + a tau``, with ``a`` the
-  difference of the received velocities over the last ``accel_window`` seconds (clipped to
-  ``+/-max_accel``; ``accel_window = 0``: constant velocity);
-* the pose ``[x, y, theta]`` by integrating the unicycle kinematics (2) over ``tau`` with
-  the velocity ramping linearly from the received to the predicted one (midpoint rule,
-  ``substeps`` steps).
+  difference of the received velocities over the last ``accel_window`` seconds of packet
+  stamps, divided by their stamp difference (clipped to ``+/-max_accel``;
+  ``accel_window = 0``: constant velocity);
+* the pose ``[x, y, theta]`` (the centroid's) by integrating the kinematics (2), with the
+  model's centroid offset ``d``, over ``tau`` with the velocity ramping linearly from the
+  received to the predicted one (midpoint rule, ``substeps`` steps).
 
 ``horizon`` is ``tau``: a number (the link's nominal delay, assumed known), or ``"age"``,
 the held packet's own age from its time stamp (which a real link provides; it is right
@@ -24,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from wmrf_env._validation import check_int, check_nonnegative, check_positive
-from wmrf_env.dynamics import POSE, VEL
+from wmrf_env.dynamics import POSE, VEL, kinematics
 
 __all__ = ["LeaderPredictor", "PredictorConfig"]
 
@@ -47,7 +48,12 @@ class PredictorConfig:
                 raise ValueError(f"horizon must be a number >= 0 or 'age', got {self.horizon!r}")
             object.__setattr__(self, "horizon", check_nonnegative("horizon", self.horizon))
         check_nonnegative("accel_window", self.accel_window)
-        ma = tuple(float(x) for x in self.max_accel)
+        try:
+            ma = tuple(float(x) for x in self.max_accel)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"max_accel must be two numbers (m/s^2, rad/s^2), got {self.max_accel!r}"
+            ) from None
         if len(ma) != 2:
             raise ValueError(f"max_accel must have 2 entries, got {self.max_accel!r}")
         for i, x in enumerate(ma):
@@ -59,37 +65,72 @@ class PredictorConfig:
 
 
 class LeaderPredictor:
-    """:class:`PredictorConfig` for a batch; call once per env step with the held leader."""
+    """:class:`PredictorConfig` for a batch; call once per env step with the held leader.
 
-    def __init__(self, cfg: PredictorConfig, dt: float, batch: int) -> None:
-        self.cfg, self.dt, self.B = cfg, float(dt), int(batch)
-        self.W = int(round(cfg.accel_window / self.dt))
-        self.hist = np.zeros((self.B, self.W + 1, 2))  # received velocities, oldest first
-        self.count = np.zeros(self.B, dtype=np.int64)
+    ``d`` is the controllers' model of the leader's centroid offset (the pose is the
+    centroid's, eq. (2)). The acceleration is estimated from the packets themselves: the
+    history keeps each new packet's velocity and stamp (``t - age`` when the age is given,
+    else one packet per call), so held packets (dropout) and out-of-order arrivals (jitter)
+    do not distort it.
+    """
+
+    def __init__(self, cfg: PredictorConfig, dt: float, batch: int, d: float = 0.0) -> None:
+        self.cfg, self.dt, self.B, self.d = cfg, float(dt), int(batch), float(d)
+        if 0.0 < cfg.accel_window < self.dt:
+            raise ValueError(
+                f"accel_window must be 0 or at least the env step {self.dt!r}, "
+                f"got {cfg.accel_window!r}"
+            )
+        self.M = int(np.floor(cfg.accel_window / self.dt + 1e-9)) + 1  # packets kept
+        self.vel = np.zeros((self.B, self.M, 2))  # received velocities, newest last
+        self.stamp = np.full((self.B, self.M), -np.inf)  # their stamps (steps)
+        self.k = np.zeros(self.B, dtype=np.int64)  # calls since the episode started
 
     def reset(self, rows=None) -> None:
         rows = slice(None) if rows is None else rows
-        self.hist[rows] = 0.0
-        self.count[rows] = 0
+        self.vel[rows] = 0.0
+        self.stamp[rows] = -np.inf
+        self.k[rows] = 0
 
     def acceleration(self) -> np.ndarray:
-        """The velocity's rate of change (B, 2) over the window (zero until it has filled)."""
-        if self.W == 0:
+        """The velocity's rate of change (B, 2), zero with fewer than two packets.
+
+        The newest packet against the oldest one within ``accel_window`` of it (the previous
+        packet if none is), over their stamp difference.
+        """
+        if self.cfg.accel_window == 0:
             return np.zeros((self.B, 2))
-        a = (self.hist[:, -1] - self.hist[:, 0]) / (self.W * self.dt)
-        a[self.count <= self.W] = 0.0
+        newest = self.stamp[:, -1]
+        span = self.cfg.accel_window / self.dt + 1e-9
+        ok = np.isfinite(self.stamp) & (self.stamp >= (newest - span)[:, None])
+        ok[:, -1] = False
+        ok[:, -2] |= np.isfinite(self.stamp[:, -2])  # none in the window: the previous one
+        has = ok.any(axis=1)
+        first = np.argmax(ok, axis=1)  # the oldest packet in the window
+        rows = np.arange(self.B)
+        dv = self.vel[:, -1] - self.vel[rows, first]
+        dts = (newest - self.stamp[rows, first]) * self.dt
+        a = np.where(has[:, None], dv / np.where(has, dts, 1.0)[:, None], 0.0)
         lim = np.asarray(self.cfg.max_accel)
         return np.clip(a, -lim, lim)
 
     def __call__(self, leader: np.ndarray, age: np.ndarray | None = None) -> np.ndarray:
         """The leader blocks ``(B, 6)`` extrapolated to the present (x_v is left as it is)."""
         seen = np.asarray(leader, dtype=float)
-        self.hist = np.roll(self.hist, -1, axis=1)
-        self.hist[:, -1] = seen[:, VEL]
-        self.count += 1
+        if self.cfg.horizon == "age" and age is None:
+            raise ValueError("horizon='age' needs the held packet's age")
+        if age is None:
+            stamp = self.k.astype(float)  # one new packet per call
+        else:
+            stamp = self.k - np.round(np.asarray(age, dtype=float).reshape(self.B) / self.dt)
+        new = stamp > self.stamp[:, -1]
+        if new.any():
+            self.vel[new] = np.roll(self.vel[new], -1, axis=1)
+            self.stamp[new] = np.roll(self.stamp[new], -1, axis=1)
+            self.vel[new, -1] = seen[new][:, VEL]
+            self.stamp[new, -1] = stamp[new]
+        self.k += 1
         if self.cfg.horizon == "age":
-            if age is None:
-                raise ValueError("horizon='age' needs the held packet's age")
             tau = np.asarray(age, dtype=float).reshape(self.B)
         else:
             tau = np.full(self.B, float(self.cfg.horizon))
@@ -99,12 +140,10 @@ class LeaderPredictor:
         pose = seen[:, POSE].copy()
         n = self.cfg.substeps
         h = tau / n
-        for i in range(n):  # kinematics (2), velocity ramping from seen to predicted
+        for i in range(n):  # kinematics (2) of the centroid, midpoint rule
             vel = seen[:, VEL] + acc * (h * (i + 0.5))[:, None]
-            th = pose[:, 2] + 0.5 * h * vel[:, 1]
-            pose[:, 0] += h * vel[:, 0] * np.cos(th)
-            pose[:, 1] += h * vel[:, 0] * np.sin(th)
-            pose[:, 2] += h * vel[:, 1]
+            mid = pose + 0.5 * h[:, None] * kinematics(pose, vel, self.d)
+            pose = pose + h[:, None] * kinematics(mid, vel, self.d)
         out[:, POSE] = pose
         return out
 

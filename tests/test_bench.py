@@ -752,28 +752,54 @@ def test_headroom_table_by_hand():
 
 
 def test_link_scenarios_feed_the_predictor_its_packet_age(tmp_path):
-    """The bench hands each agent the held packet's age; the stamped predictor reads it."""
+    """The bench hands each agent the held packet's age (the stamped predictor cannot act
+    without it); extrapolating over it removes most of the delay's lag."""
     sc = bs.get_suite("standard-v2").scenario("comm_jitter")
-    cfg = sc.env_config(1.0)
-    agent = bc.build(bc.BUILTIN["reference_predictor_stamped"], cfg, 2)
-    assert agent.policy.predictor.cfg.horizon == "age"
-    m = Measurement(sc, cfg, [1, 2])
+    m = Measurement(sc, sc.env_config(1.0), [1, 2])
+    ages = []
     for k in range(40):
         m(np.full((2, 6 + 12 + 6), float(k)))
-        agent.observe_link(m.age)
-    np.testing.assert_array_equal(agent.policy.leader_age, m.age)
-    assert np.all((m.age >= 0.1 - 1e-12) & (m.age <= 0.3 + 1e-12))  # delay 0.1 + U[0, 0.2]
+        ages.append(m.age.copy())
+    ages = np.array(ages[30:])
+    assert np.all((ages >= 0.1 - 1e-12) & (ages <= 0.3 + 1e-12))  # delay 0.1 + U[0, 0.2]
     r = run_bench(
         suite="standard-v2",
-        controllers=["reference_smooth", "reference_predictor"],
-        scenarios=["comm_dropout"],
+        controllers=["reference_smooth", "reference_predictor_stamped"],
+        scenarios=["comm_jitter"],
         seeds=[100001],
-        seconds=2.0,
+        seconds=8.0,
         out=tmp_path / "b",
         workers=1,
         plots=False,
         progress=False,
         stream=io.StringIO(),
     )
+    assert all(c["status"] == "ok" for c in r["cells"])  # horizon="age" got its ages
     fr = {c["controller"]: c["episodes"][0]["formation_rmse"] for c in r["cells"]}
-    assert fr["reference_smooth"] != fr["reference_predictor"]
+    # as received the followers lag ~0.15 s x 2 m/s; extrapolated, a fraction of it
+    assert (
+        fr["reference_smooth"] > 0.1
+        and fr["reference_predictor_stamped"] < 0.3 * fr["reference_smooth"]
+    )
+
+
+def test_link_and_predictor_inputs_name_the_parameter():
+    with pytest.raises(ValueError, match="scenario 'x': comm_dropout must lie in"):
+        bs.Scenario("x", "", {}, (1,), comm_dropout=1.0)
+    with pytest.raises(ValueError, match="privileged must be a list"):
+        bc.ReferenceOptions(privileged="disturbance")
+    from baselines.predictor import LeaderPredictor, PredictorConfig
+
+    with pytest.raises(ValueError, match="max_accel must be two numbers"):
+        PredictorConfig(max_accel=4.0)
+    with pytest.raises(ValueError, match="accel_window must be 0 or at least the env step"):
+        LeaderPredictor(PredictorConfig(accel_window=0.004), 0.01, 1)
+    from wmrf_env.config import make_config
+
+    with pytest.raises(ValueError, match="leader_link needs followers"):
+        make_config(n_followers=0, leader_link={"delay": 0.1})
+    cfg = make_config(follower_dynamics="torque", follower_action="torque")
+    from baselines.policy import ReferencePolicy
+
+    with pytest.raises(ValueError, match="predictor.guard caps velocity commands"):
+        ReferencePolicy(cfg, predictor=PredictorConfig(guard=0.5))

@@ -3,23 +3,25 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 
 from wmrf_env.comm import LeaderLink, LinkConfig
 from wmrf_env.config import make_config
+from wmrf_env.formation import formation_error, poses_to_formation
 from wmrf_env.vector import FormationVectorEnv
 
 
 def _naive(cfg: LinkConfig, dt: float, seed: int, steps: int, first: float):
     """An independent model of the link: every packet's arrival, then the newest arrived.
 
-    It draws what LeaderLink draws, in the same order: per episode the child seed and the
-    ranges, per packet ``(jitter, loss)`` uniforms.
+    It draws what LeaderLink draws, in the same order: per episode a spawned Generator and
+    the ranges, per packet ``(jitter, loss)`` uniforms.
     """
     g0 = np.random.default_rng(seed)
-    g = np.random.default_rng(int(g0.integers(0, 2**63))) if cfg.random else None
+    g = g0.spawn(1)[0] if cfg.random else None
     par = {}
     for name in ("delay", "jitter", "dropout"):
         lo, hi = cfg.range(name)
@@ -153,12 +155,23 @@ def test_followers_observe_the_delayed_leader_and_the_rest_is_unchanged():
         np.testing.assert_array_equal(f0[..., 3:5], f1[..., 3:5])
         np.testing.assert_array_equal(f0[..., 7:], f1[..., 7:])
         np.testing.assert_allclose(f1[..., 5:7], np.repeat(seen[:, None, 4:6], 2, 1), rtol=1e-6)
+        # the formation error relative to the leader state received (the plant's d)
+        X = poses_to_formation(
+            seen[:, None, :3],
+            v1.full_state()[:, 6:18].reshape(2, 2, 6)[..., :3],
+            v1.task.engine.leader_d(),
+        )
+        want = formation_error(X, v1.task.engine.slots[None])
+        np.testing.assert_allclose(f1[..., 0:3], want, rtol=1e-6, atol=1e-6)
         if k > 3:
             assert not np.array_equal(f0[..., 0:3], f1[..., 0:3])
 
 
 def test_random_link_is_reproducible_per_seed_and_leaves_the_dynamics_alone():
     link = LinkConfig(delay=(0.1, 0.4), jitter=0.1, dropout=0.2)
+    a, oa = _vec(link, [7, 8], obs_noise=0.01)
+    _, on = _vec(LinkConfig(), [7, 8], obs_noise=0.01)
+    np.testing.assert_array_equal(oa[:, :12], on[:, :12])  # the noise draws are the same
     a, _ = _vec(link, [7, 8])
     b, _ = _vec(link, [7, 9])
     assert a.task.link.delay[0] == b.task.link.delay[0]  # the same seed draws the same link
@@ -184,3 +197,82 @@ def test_single_env_follower_view_and_bench_link():
     assert not np.array_equal(env.full_state()[:6], s0[:6])
     assert env.unwrapped.task.engine.dt == 0.1
     assert dataclasses.asdict(env.unwrapped.config.leader_link)["delay"] == 0.35
+
+
+def test_bench_follower_model_acts_as_its_training_env(tmp_path):
+    """A parameter-shared follower residual trained at the bench's step over a delayed link
+    on top of the predictor runs in the bench, and its actions equal the training env's on
+    the same states (the bench builds the followers' observations from their link view)."""
+    pytest.importorskip("stable_baselines3")
+    from training.config import load_config
+    from training.train import load_controller, train
+    from wmrf_env.bench import controllers as bc
+    from wmrf_env.bench.runner import Measurement
+    from wmrf_env.bench.suites import get_suite
+    from wmrf_env.sb3 import SharedFollowerVecEnv
+
+    env = {"leader_action": "torque", "step_dt": 0.01, "T": 0.1, "episode_seconds": 1.0}
+    link = {"delay": 0.2, "jitter": 0.05, "dropout": 0.2}
+    sets = [
+        'agent="followers"',
+        f'out_dir="{tmp_path}"',
+        "total_steps=400",
+        "num_envs=2",
+        "checkpoint_every=200",
+        "eval_every=400",
+        "eval_seconds=0.5",
+        "progress_bar=false",
+        "val_seeds=[7]",
+        f"env={json.dumps({**env, 'leader_link': link})}",
+        'residual={"alpha": 0.5, "predictor": {"horizon": "age"}}',
+        'algo_kwargs={"n_steps": 100, "batch_size": 100, "n_epochs": 1}',
+    ]
+    train(load_config(None, sets), log=lambda *a: None)
+    spec = bc.resolve_controller(str(tmp_path))
+    sc = get_suite("standard-v2").scenario("comm_delay")  # deterministic: both links agree
+    cfg = sc.env_config(1.0)
+    agent = bc.build(spec, cfg, 1)
+    assert isinstance(agent, bc.FollowerModelAgent)
+    agent.reset()
+    ctrl = load_controller(tmp_path)
+    # the training env with the scenario's link (the bench applies it to the measurements)
+    train_cfg = dataclasses.replace(cfg, leader_link=sc.link())
+    venv = SharedFollowerVecEnv(1, residual_alpha=0.5, reference=ctrl.residual, config=train_cfg)
+    obs = venv.reset_to([5])
+    meas = Measurement(sc, cfg, [5])
+    for _ in range(60):
+        state = venv.venv.full_state()
+        s_meas, fview = meas(state)
+        agent.observe_link(meas.age)
+        np.testing.assert_array_equal(fview, venv.venv.follower_view())  # one link model
+        np.testing.assert_array_equal(meas.age, venv.venv.task.link_age())
+        a_bench = agent.act(s_meas, fview, None)
+        r = ctrl.act(obs)
+        venv.step_async(r)
+        ref = venv._ref  # the reference actions of this step, before stepping
+        fa = np.clip(ref[:, 1:] + 0.5 * r.reshape(1, -1, 2), -1, 1)
+        np.testing.assert_allclose(a_bench[:, 2:], fa.reshape(1, -1), atol=1e-6)
+        np.testing.assert_allclose(a_bench[:, :2], ref[:, 0], atol=1e-12)
+        obs, _, dones, _ = venv.step_wait()
+        if dones.any():
+            break
+
+
+def test_a_non_finite_row_sends_nothing_and_rollout_passes_the_age():
+    v, _ = _vec(LinkConfig(delay=0.2), [1, 2])
+    link = v.task.link
+    k0 = link.k.copy()
+    v.task.engine.leader[1, 4] = np.nan  # row 1's state turns non-finite in the next step
+    z = np.zeros((2, v.single_action_space.shape[0]))
+    _, _, term, _, info = v.step(z)
+    assert info["termination_reason"][1] == "non_finite_state"
+    assert link.k[0] == k0[0] + 1 and link.k[1] == k0[1]  # the restored row did not step
+    from baselines.policy import ReferencePolicy, rollout
+    from baselines.predictor import PredictorConfig
+    from wmrf_env import formation_v1
+
+    env = formation_v1.parallel_env(leader_link={"delay": 0.2}, episode_seconds=1.0)
+    pol = ReferencePolicy(env.config, predictor=PredictorConfig(horizon="age"))
+    log = rollout(env, pol, seed=0)  # horizon="age" reads env.link_age() every step
+    assert np.all(np.isfinite(log["formation_error"]))
+    np.testing.assert_allclose(pol.leader_age, [0.2])

@@ -86,3 +86,40 @@ def test_a_zero_horizon_predictor_without_guard_changes_nothing():
         a, b = plain.act_flat(s), pred.act_flat(s, s)
         np.testing.assert_array_equal(a, b)
         v.step(a)
+
+
+def test_the_centroid_offset_d_is_in_the_extrapolation():
+    """Eq. (2) for the centroid: on a circle the axle point moves on radius v / w and the
+    centroid sits d ahead of it; the prediction lands on the exact centroid."""
+    v, w, tau, d = 0.5, 0.8, 0.2, 0.1
+    R = v / w
+    p = LeaderPredictor(PredictorConfig(horizon=tau, accel_window=0.0), 0.01, 1, d=d)
+
+    def centroid(phi):
+        ax, ay = R * np.sin(phi), R * (1 - np.cos(phi))
+        return ax + d * np.cos(phi), ay + d * np.sin(phi)
+
+    out = p(_block(*centroid(0.3), 0.3, v, w))
+    x, y = centroid(0.3 + w * tau)
+    np.testing.assert_allclose(out[0, :3], [x, y, 0.3 + w * tau], rtol=0, atol=1e-6)
+
+
+def test_acceleration_uses_packet_stamps_under_dropout_and_jitter():
+    """A leader ramping at exactly 1 m/s^2 over a lossy, jittered link: the estimate from the
+    stamps is exact, whatever packets were lost or held."""
+    from wmrf_env.comm import LeaderLink, LinkConfig
+
+    dt, a = 0.01, 1.0
+    for link_cfg in (LinkConfig(delay=0.1, dropout=0.8), LinkConfig(delay=0.05, jitter=0.1)):
+        link = LeaderLink(link_cfg, dt, 1, 6)
+        link.reset(np.random.default_rng(3), None, _block(0, 0, 0, 1.0, 0.0))
+        p = LeaderPredictor(PredictorConfig(horizon="age", accel_window=0.1), dt, 1)
+        p(link.held, link.age)
+        est = []
+        for k in range(1, 400):
+            held = link.send(_block(0, 0, 0, 1.0 + a * dt * k, 0.0))
+            out = p(held, link.age)
+            if np.isfinite(p.stamp[0, -2]):  # two packets received
+                est.append(p.acceleration()[0, 0])
+                assert out[0, 4] == pytest.approx(1.0 + a * dt * k)  # the present velocity
+        np.testing.assert_allclose(est, a)

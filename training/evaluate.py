@@ -134,7 +134,9 @@ def run_follower_episodes(model, obs_stats: ObsStats | None, cfg) -> np.ndarray:
     alpha = None
     if cfg.mode == "residual":
         alpha = float(np.atleast_1d(np.asarray(cfg.residual_config().alpha, dtype=float))[-1])
-    venv = SharedFollowerVecEnv(len(cfg.val_seeds), residual_alpha=alpha, config=env_cfg)
+    venv = SharedFollowerVecEnv(
+        len(cfg.val_seeds), residual_alpha=alpha, reference=cfg.residual_config(), config=env_cfg
+    )
     obs = venv.reset_to(cfg.val_seeds)
     ctrl = Controller("followers", ResidualConfig(), model, obs_stats)
     B, n = len(cfg.val_seeds), venv.n

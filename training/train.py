@@ -68,7 +68,9 @@ def make_train_env(cfg: TrainConfig):
         if cfg.mode == "residual":
             a = np.atleast_1d(np.asarray(cfg.residual_config().alpha, dtype=float))
             alpha = float(a[-1])
-        venv = SharedFollowerVecEnv(cfg.num_envs, residual_alpha=alpha, config=env_cfg)
+        venv = SharedFollowerVecEnv(
+            cfg.num_envs, residual_alpha=alpha, reference=cfg.residual_config(), config=env_cfg
+        )
     elif cfg.mode == "residual":
         venv = ResidualVectorEnv(
             cfg.num_envs, cfg.residual_config(), view="leader", config=env_cfg

@@ -5,8 +5,9 @@ step ``k`` (time ``k dt`` of the episode) the leader sends a packet holding its 
 (``[x, y, theta, ., v, w]``, :class:`~wmrf_env.interface.StateLayout`) stamped with ``k``.
 Packet ``k`` arrives after ``delay + jitter_k`` seconds, ``jitter_k ~ U[0, jitter]`` (so a
 packet never arrives before the nominal delay, and packets may overtake one another), or never,
-with probability ``dropout``. Each follower holds the newest packet (by its stamp) among
-those that have arrived, and keeps holding it while nothing newer arrives. Packet 0, the
+with probability ``dropout``. The followers share one link (the same packets reach all of
+them): they hold the newest packet (by its stamp) among those that have arrived, and keep
+holding it while nothing newer arrives. Packet 0, the
 leader's initial state, is known at once (the followers start with it), so the view is
 defined from the first step.
 
@@ -21,6 +22,7 @@ steps late (the first state until ``D`` steps have passed). The default link is 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,10 +35,13 @@ _EPS = 1e-9  # steps: arrival times are compared with this tolerance
 
 def _as_range(name: str, value: Any, hi_max: float) -> tuple[float, float]:
     """A number or a ``(lo, hi)`` pair as a validated range ``0 <= lo <= hi <= hi_max``."""
-    if isinstance(value, bool):
+    if isinstance(value, (bool, str, bytes, Mapping)):
         raise ValueError(f"{name} must be a number or a (lo, hi) pair, got {value!r}")
-    if isinstance(value, (int, float, np.floating, np.integer)):
-        lo = hi = float(value)
+    if isinstance(value, (int, float, np.floating, np.integer)) or np.ndim(value) == 0:
+        try:
+            lo = hi = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a number or a (lo, hi) pair, got {value!r}") from None
     else:
         try:
             lo, hi = (float(v) for v in value)
@@ -45,6 +50,14 @@ def _as_range(name: str, value: Any, hi_max: float) -> tuple[float, float]:
     if not (np.isfinite(lo) and np.isfinite(hi)) or not 0.0 <= lo <= hi <= hi_max:
         raise ValueError(f"{name} must lie in [0, {hi_max:g}] with lo <= hi, got {value!r}")
     return lo, hi
+
+
+def _child(rng: np.random.Generator) -> np.random.Generator:
+    """An independent Generator spawned from ``rng``, without drawing from its stream."""
+    try:
+        return rng.spawn(1)[0]
+    except (AttributeError, TypeError):  # no SeedSequence behind it: draw a seed instead
+        return np.random.default_rng(int(rng.integers(0, 2**63)))
 
 
 @dataclass(frozen=True)
@@ -104,8 +117,8 @@ class LeaderLink:
     def reset(self, rng: np.random.Generator | None, rows, first: np.ndarray) -> None:
         """Start episodes in ``rows`` (all if None) from the leader states ``first``.
 
-        Each row gets its own Generator, seeded from ``rng`` (nothing is drawn from ``rng``
-        when the link is not random).
+        Each row gets its own Generator, spawned from ``rng`` (which consumes nothing from
+        ``rng``'s stream, so the env's other draws are the same with any link).
         """
         rows = np.arange(self.B) if rows is None else np.atleast_1d(np.asarray(rows))
         first = np.asarray(first, dtype=float).reshape(len(rows), self.W)
@@ -115,7 +128,7 @@ class LeaderLink:
             if cfg.random:
                 if rng is None:
                     raise ValueError("a random leader link needs a Generator to reset")
-                g = np.random.default_rng(int(rng.integers(0, 2**63)))
+                g = _child(rng)
             self.rngs[b] = g
             for name in ("delay", "jitter", "dropout"):
                 lo, hi = cfg.range(name)

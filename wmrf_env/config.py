@@ -260,6 +260,11 @@ class FormationConfig:
             raise ValueError(
                 f"leader_link must be a LinkConfig or a mapping, got {self.leader_link!r}"
             )
+        if self.n_followers == 0 and not self.leader_link.perfect:
+            raise ValueError(
+                "leader_link needs followers (it is the leader -> follower link), got "
+                f"n_followers=0 and leader_link={self.leader_link!r}"
+            )
 
     @property
     def resolved_step_dt(self) -> float:

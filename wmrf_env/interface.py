@@ -23,6 +23,7 @@ import numpy as np
 
 from wmrf_env.config import FormationConfig, Role
 from wmrf_env.dynamics import POSE, STATE_DIM, VEL, Z
+from wmrf_env.formation import formation_error, poses_to_formation
 from wmrf_env.robots import ActionScale
 from wmrf_env.trajectories import ReferenceSample
 
@@ -178,6 +179,32 @@ class FormationPolicyBase(abc.ABC):
         """Actions concatenated in agent order (for ``FormationEnv`` / ``LeaderTrackingEnv``)."""
         a = self(state, follower_view)
         return np.concatenate([a[k] for k in self.agents], axis=-1)
+
+
+def follower_observations(
+    leader_seen: np.ndarray,
+    followers: np.ndarray,
+    slots: np.ndarray,
+    prev_action: np.ndarray,
+    d,
+) -> np.ndarray:
+    """The followers' :data:`FOLLOWER_OBS` (B, n, 12) in float64, before noise and clipping.
+
+    ``leader_seen`` (B, 6) is the leader's state block as the followers hold it (over the
+    link), ``followers`` (B, n, 6) their own states, ``slots`` (n, 3) the desired
+    ``[rho, psi, beta]``, ``prev_action`` (B, n, 2) their previous normalised actions and ``d``
+    the leader's centroid offset (a float or (B, 1)). The envs and ``wmrf bench`` both build
+    the followers' observations with it.
+    """
+    B, n = followers.shape[:2]
+    X = poses_to_formation(leader_seen[:, None, POSE], followers[..., POSE], d)
+    fo = np.empty((B, n, len(FOLLOWER_OBS)))
+    fo[..., 0:3] = formation_error(X, np.asarray(slots)[None])
+    fo[..., 3:5] = followers[..., VEL]
+    fo[..., 5:7] = leader_seen[:, None, VEL]
+    fo[..., 7:10] = np.asarray(slots)[None]
+    fo[..., 10:12] = prev_action
+    return fo
 
 
 def residual_action(

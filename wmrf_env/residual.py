@@ -42,6 +42,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from baselines.mpc import MPCConfig
 from baselines.policy import ReferencePolicy
+from baselines.predictor import PredictorConfig
 from wmrf_env._validation import check_int, check_nonnegative, check_positive, from_mapping
 from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.interface import OBS_LIMIT
@@ -102,6 +103,11 @@ class ResidualConfig:
     residual_effort_weight: float = 0.1  # weight of the residual's squared magnitude
     lateral_integral: float = 0.0  # the reference's integral action (ReferencePolicy)
     lateral_window: float = 0.1  # m
+    #: the followers' leader predictor of the reference (baselines.predictor); None: none
+    predictor: PredictorConfig | None = None
+    #: followers (SharedFollowerVecEnv, the bench): append the age (s) of the leader state
+    #: each follower holds over the link (its time stamp) to its observation
+    observe_link_age: bool = False
 
     def __post_init__(self) -> None:
         for name, cls in (("mpc", MPCConfig), ("atsmc", ATSMCConfig)):
@@ -110,6 +116,16 @@ class ResidualConfig:
                 object.__setattr__(self, name, from_mapping(cls, value, where=f"residual.{name}"))
             elif not isinstance(value, cls):
                 raise TypeError(f"{name} must be a {cls.__name__} or a mapping, got {value!r}")
+        if isinstance(self.predictor, Mapping):
+            object.__setattr__(
+                self,
+                "predictor",
+                from_mapping(PredictorConfig, self.predictor, where="residual.predictor"),
+            )
+        elif not (self.predictor is None or isinstance(self.predictor, PredictorConfig)):
+            raise TypeError(
+                f"predictor must be a PredictorConfig or a mapping, got {self.predictor!r}"
+            )
         a = np.atleast_1d(np.asarray(self.alpha, dtype=float))
         if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)) or np.any(a < 0):
             raise ValueError(f"alpha must be >= 0 (a float or one per agent), got {self.alpha!r}")
@@ -237,6 +253,7 @@ class ResidualController:
             lateral_integral=residual.lateral_integral,
             lateral_window=residual.lateral_window,
             follower_mpc=follower_mpc,
+            predictor=residual.predictor,
         )
         self.u_max = np.asarray(cfg.u_max)
         self.dt = cfg.resolved_step_dt
@@ -294,12 +311,21 @@ class ResidualController:
         f = 1.0 if w == 0 else min(1.0, self.steps / w)
         return f * self.alpha
 
-    def reference(self, state: np.ndarray, follower_view: np.ndarray | None = None) -> np.ndarray:
+    def reference(
+        self,
+        state: np.ndarray,
+        follower_view: np.ndarray | None = None,
+        leader_age: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Compute (and cache) the reference's normalised actions (B, R, 2) for ``state``.
 
-        The observation features (:attr:`features`) are computed for the same state.
+        ``follower_view`` and ``leader_age`` are the leader as the followers hold it and its
+        age (the env's ``follower_view()``, ``link_age()``). The observation features
+        (:attr:`features`) are computed for the same state.
         """
         s = np.asarray(state, dtype=float).reshape(self.B, -1)
+        if leader_age is not None:
+            self.policy.leader_age = np.asarray(leader_age, dtype=float).reshape(self.B)
         acts = self.policy(s, follower_view)
         self.a_ref = np.stack([acts[k] for k in self.policy.agents], axis=1)
         parts = []
@@ -419,7 +445,11 @@ class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.core.reset()
-        self.core.reference(self.env.unwrapped.full_state(), self.env.unwrapped.follower_view())
+        self.core.reference(
+            self.env.unwrapped.full_state(),
+            self.env.unwrapped.follower_view(),
+            self.env.unwrapped.link_age(),
+        )
         return self._aug(obs), info
 
     def step(self, action):
@@ -433,7 +463,7 @@ class ResidualEnv(gym.Wrapper, gym.utils.RecordConstructorArgs):
             r = float(self.core.reward(le["tracking_error"][None], np.array([le["t"]]))[0])
         info = dict(info, **{k: v[0] for k, v in rinfo.items()})
         if not (term or trunc):
-            self.core.reference(base.full_state(), base.follower_view())
+            self.core.reference(base.full_state(), base.follower_view(), base.link_age())
         return self._aug(obs), r, term, trunc, info
 
 
@@ -483,7 +513,11 @@ class ResidualParallelEnv(BaseParallelWrapper):
     def reset(self, seed=None, options=None):
         obs, infos = self.env.reset(seed=seed, options=options)
         self.core.reset()
-        self.core.reference(self.env.unwrapped.full_state(), self.env.unwrapped.follower_view())
+        self.core.reference(
+            self.env.unwrapped.full_state(),
+            self.env.unwrapped.follower_view(),
+            self.env.unwrapped.link_age(),
+        )
         return self._aug(obs), infos
 
     def step(self, actions):
@@ -504,7 +538,7 @@ class ResidualParallelEnv(BaseParallelWrapper):
         for i, a in enumerate(agents):
             infos[a] = dict(infos[a], **{k: v[0, i] for k, v in rinfo.items()})
         if self.env.agents:
-            self.core.reference(base.full_state(), base.follower_view())
+            self.core.reference(base.full_state(), base.follower_view(), base.link_age())
         return self._aug(obs), rew, term, trunc, infos
 
     def full_state(self):
@@ -564,7 +598,7 @@ class ResidualVectorEnv(VectorWrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.core.reset()
-        self.core.reference(self.base.full_state(), self.base.follower_view())
+        self.core.reference(self.base.full_state(), self.base.follower_view(), self.base.link_age())
         return self._aug(obs, _features(self.core)), info
 
     def step(self, actions):
@@ -586,7 +620,7 @@ class ResidualVectorEnv(VectorWrapper):
             fo = info["final_obs"]
             for i in idx:
                 fo[i] = np.concatenate([fo[i], before[i]])
-        self.core.reference(self.base.full_state(), self.base.follower_view())
+        self.core.reference(self.base.full_state(), self.base.follower_view(), self.base.link_age())
         info.update(rinfo)
         return self._aug(obs, _features(self.core)), r, term, trunc, info
 

@@ -126,11 +126,22 @@ class SharedFollowerVecEnv(_Plumbing):
     followers' own. With ``residual_alpha`` the followers' actions are residuals on the
     reference's formation-MPC commands (``clip(reference + alpha * residual)``, velocity
     level) and each observation gains that follower's reference action (2 values).
-    Keyword arguments go to :class:`~wmrf_env.vector.FormationVectorEnv`.
+    ``reference`` (a :class:`~wmrf_env.residual.ResidualConfig`; its ``alpha`` and channel
+    fields are not used) sets the reference policy: its MPC and ATSMC settings,
+    ``compensation`` and the followers' leader ``predictor``; None: the paper's; with its
+    ``observe_link_age`` each observation ends with the age (s) of the leader state the
+    follower holds (after the reference action, if any). With the
+    env's ``leader_link`` the followers observe, and their reference sees, the leader as
+    received. Keyword arguments go to :class:`~wmrf_env.vector.FormationVectorEnv`.
     """
 
     def __init__(
-        self, num_envs: int = 1, *, residual_alpha: float | None = None, **kwargs: Any
+        self,
+        num_envs: int = 1,
+        *,
+        residual_alpha: float | None = None,
+        reference: Any = None,
+        **kwargs: Any,
     ) -> None:
         from baselines.policy import ReferencePolicy
 
@@ -143,9 +154,22 @@ class SharedFollowerVecEnv(_Plumbing):
         if residual_alpha is not None and not (np.isfinite(residual_alpha) and residual_alpha >= 0):
             raise ValueError(f"residual_alpha must be >= 0, got {residual_alpha!r}")
         self.alpha = residual_alpha
+        self.observe_age = bool(reference is not None and reference.observe_link_age)
         self.B = num_envs
-        self.policy = ReferencePolicy(self.venv.config, batch=num_envs)
-        dim = len(FOLLOWER_OBS) + (2 if residual_alpha is not None else 0)
+        if reference is None:
+            self.policy = ReferencePolicy(self.venv.config, batch=num_envs)
+        else:
+            self.policy = ReferencePolicy(
+                self.venv.config,
+                reference.mpc,
+                reference.atsmc,
+                compensation=reference.compensation,
+                batch=num_envs,
+                lateral_integral=reference.lateral_integral,
+                lateral_window=reference.lateral_window,
+                predictor=reference.predictor,
+            )
+        dim = len(FOLLOWER_OBS) + (2 if residual_alpha is not None else 0) + self.observe_age
         obs_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (dim,), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         super().__init__(num_envs * self.n, obs_space, act_space)
@@ -162,18 +186,24 @@ class SharedFollowerVecEnv(_Plumbing):
         return self.reset()
 
     def _reference(self) -> None:
+        self.policy.leader_age = self.venv.task.link_age()
         acts = self.policy(self.venv.full_state(), self.venv.follower_view())
         self._ref = np.stack([acts[k] for k in self.policy.agents], axis=1)  # (B, 1+n, 2)
 
-    def _follower_obs(self, full_obs: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
+    def _follower_obs(
+        self, full_obs: np.ndarray, ref: np.ndarray | None = None, age: np.ndarray | None = None
+    ) -> np.ndarray:
         lead = full_obs.shape[1] - self.n * len(FOLLOWER_OBS)
         fo = full_obs[:, lead:].reshape(-1, len(FOLLOWER_OBS))
-        if self.alpha is None:
-            return fo
-        src = self._ref if ref is None else ref
-        assert src is not None  # _reference() runs before any observation is built
-        r = src[:, 1:].reshape(-1, 2)
-        return np.concatenate([fo, np.clip(r, -1, 1).astype(np.float32)], axis=1)
+        parts = [fo]
+        if self.alpha is not None:
+            src = self._ref if ref is None else ref
+            assert src is not None  # _reference() runs before any observation is built
+            parts.append(np.clip(src[:, 1:].reshape(-1, 2), -1, 1).astype(np.float32))
+        if self.observe_age:
+            a = self.venv.task.link_age() if age is None else np.asarray(age, dtype=float)
+            parts.append(np.repeat(a, self.n)[:, None].astype(np.float32))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
 
     def reset(self) -> np.ndarray:
         obs, _ = self.venv.reset(seed=self._seed)
@@ -213,7 +243,8 @@ class SharedFollowerVecEnv(_Plumbing):
         if done_env.any():
             final = info["final_obs"]
             for i in np.flatnonzero(done_env):
-                fo = self._follower_obs(final[i][None], ref[i : i + 1])
+                age = np.array([info["final_info"][i]["leader_age"]]) if self.observe_age else None
+                fo = self._follower_obs(final[i][None], ref[i : i + 1], age)
                 for j in range(n):
                     infos[i * n + j]["terminal_observation"] = fo[j]
                     infos[i * n + j]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])

@@ -215,6 +215,10 @@ class FormationVectorEnv(VectorEnv):
         """Global states (B, S) with the leader as the followers received it (the link)."""
         return self.task.follower_view()
 
+    def link_age(self) -> np.ndarray:
+        """(B,) s: how old the leader state the followers hold is (0 without a link)."""
+        return self.task.link_age()
+
     def close_extras(self, **kwargs) -> None:
         pass
 

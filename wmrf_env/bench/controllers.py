@@ -28,13 +28,20 @@ they differ, ``atsmc``, ``compensation``, and ``limits``: the ATSMC gets the sce
   1.05x the base's; ``training/retune.py``, ``benchmarks/tune_reference.py``):
   ``Q = diag(10, 10, 1)``, ``mu = 30000``; the last is the base of the residual recipe
   ``residual_leader_v1.json``;
+* ``reference_predictor``, ``reference_predictor_stamped``: ``reference_smooth`` whose
+  followers extrapolate the leader they receive over the nominal 0.2 s delay, or over each
+  packet's age (:mod:`baselines.predictor`), with a 0.5 m speed guard behind the leader;
+* ``privileged_d_paper``, ``privileged_d``, ``privileged_d_disturbance`` (not deployable, on
+  request): ``reference_d`` and ``reference_d_tuned`` whose leader MPC predicts with the
+  plant's true ``d``, the last plus a feed-forward of the true disturbance;
 * ``reference_no_comp``: paper gains without the adaptive compensation (``F^ = 0``);
 * ``classical``: Kanayama tracking + PI velocity loops (:mod:`baselines.classical`).
 
 Any other name is read as the path of a training run of ``wmrf train`` (a folder with
 ``config.json`` and ``final/model.zip``, the last checkpoint of the run), optionally
 ``label=path``; its leader policy acts (residual on the reference with any channel, or pure)
-and the followers use the reference.
+and the followers use the reference, or, for a run of ``agent="followers"``, its shared
+follower policy acts for every follower (:class:`FollowerModelAgent`).
 
 Adding a controller: an :class:`Agent` subclass registered in :data:`AGENTS` under a new
 ``kind``, and a ``ControllerSpec`` of that kind in :data:`BUILTIN` (see ``docs/benchmark.md``).
@@ -63,8 +70,15 @@ from training.config import TrainConfig
 from training.stats_io import STATS_FILE
 from wmrf_env._validation import from_mapping
 from wmrf_env.bench.suites import COMMON
-from wmrf_env.config import make_config
-from wmrf_env.interface import LEADER_OBS, torque_mask
+from wmrf_env.config import Role, make_config
+from wmrf_env.interface import (
+    FOLLOWER_OBS,
+    LEADER_OBS,
+    OBS_LIMIT,
+    follower_observations,
+    residual_action,
+    torque_mask,
+)
 from wmrf_env.residual import ResidualController
 from wmrf_env.robots.atsmc import ATSMCConfig
 
@@ -98,6 +112,11 @@ class ReferenceOptions:
         elif not (self.predictor is None or isinstance(self.predictor, PredictorConfig)):
             raise TypeError(
                 f"predictor must be a PredictorConfig or a mapping, got {self.predictor!r}"
+            )
+        if isinstance(self.privileged, str):
+            raise ValueError(
+                f"privileged must be a list of entries of {PRIVILEGED}, got the string "
+                f"{self.privileged!r}"
             )
         priv = tuple(self.privileged)
         bad = [p for p in priv if p not in PRIVILEGED]
@@ -351,10 +370,10 @@ def resolve_controller(text: str) -> ControllerSpec:
 
     if not zipfile.is_zipfile(model):
         raise ValueError(f"controller {text!r}: unreadable model, {model} is not a zip archive")
-    if cfg.get("agent", "leader") != "leader":
+    agent = cfg.get("agent", "leader")
+    if agent not in ("leader", "followers"):
         raise ValueError(
-            f"controller {text!r}: only leader policies can be benchmarked, "
-            f"got agent={cfg.get('agent')!r}"
+            f"controller {text!r}: agent must be 'leader' or 'followers', got {agent!r}"
         )
     _check_training_env(text, cfg)
     mode, base = str(cfg.get("mode", "model")), run.resolve().name
@@ -372,11 +391,12 @@ def _check_training_env(text: str, cfg: dict) -> None:
         env = from_mapping(TrainConfig, cfg, where="training config").env_config()
     except (TypeError, ValueError) as e:
         raise ValueError(f"controller {text!r}: invalid training config: {e}") from None
-    want = make_config(**COMMON).robot_kind("leader")
-    if env.robot_kind("leader") != want or not np.isclose(env.resolved_step_dt, COMMON["step_dt"]):
+    role: Role = "follower" if cfg.get("agent") == "followers" else "leader"
+    want = make_config(**COMMON).robot_kind(role)
+    if env.robot_kind(role) != want or not np.isclose(env.resolved_step_dt, COMMON["step_dt"]):
         raise ValueError(
-            f"controller {text!r} was trained with a {env.robot_kind('leader')!r} leader, "
-            f"step_dt={env.resolved_step_dt}; the suites run a {want!r} leader, "
+            f"controller {text!r} was trained with a {env.robot_kind(role)!r} {role}, "
+            f"step_dt={env.resolved_step_dt}; the suites run a {want!r} {role}, "
             f"step_dt={COMMON['step_dt']}"
         )
 
@@ -394,7 +414,14 @@ class Agent(abc.ABC):
 
     @abc.abstractmethod
     def act(self, state: np.ndarray, follower_view: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Normalised actions ``(B, 2 (1 + n))`` in agent order."""
+        """Normalised actions ``(B, 2 (1 + n))`` in agent order.
+
+        ``state`` is the measured global state, ``follower_view`` the same with the leader
+        as the followers received it over the scenario's link, ``obs`` the env's
+        observations. The bench's env has a perfect link (the link acts on the
+        measurements), so the followers' entries of ``obs`` hold the true leader: build a
+        follower's observation from ``follower_view``, as :class:`FollowerModelAgent` does.
+        """
 
     #: privileged (not deployable) knowledge the agent reads from the simulator, a subset of
     #: :data:`PRIVILEGED`; the runner calls :meth:`give_privileged` before every ``act``
@@ -552,11 +579,70 @@ class ModelAgent(ReferenceAgent):
         return out.reshape(len(out), -1)
 
 
+class FollowerModelAgent(ReferenceAgent):
+    """A trained parameter-shared follower policy (residual on the reference, or pure).
+
+    Every follower observes what the envs give it (:func:`~wmrf_env.interface.
+    follower_observations`), built here from the followers' view: the measured leader over
+    the scenario's link (never the true state) and the controllers' model ``d``; a residual
+    policy also observes its reference action. The leader, and the followers' reference,
+    act by the reference with the run's settings (its MPC, ATSMC and predictor), as in
+    training.
+    """
+
+    def __init__(self, cfg, options: ModelOptions, batch: int) -> None:
+        from training.train import load_controller
+
+        self.ctrl = ctrl = load_controller(options.path, options.which)
+        res = ctrl.residual
+        ref = ReferenceOptions(
+            mpc=res.mpc, atsmc=res.atsmc, compensation=res.compensation, predictor=res.predictor
+        )
+        super().__init__(cfg, ref, batch)
+        self.pure = ctrl.mode == "pure"
+        self.alpha = float(np.atleast_1d(np.asarray(res.alpha, dtype=float))[-1])
+        self.slots = cfg.slots
+        self.d = cfg.plant.d  # the controllers' model of the leader's offset
+        self.fscale = self.policy.fscale
+        self.prev = np.zeros((batch, self.n, 2))
+        dim = int(np.prod(ctrl.model.observation_space.shape))
+        self.observe_age = res.observe_link_age
+        want = len(FOLLOWER_OBS) + (0 if self.pure else 2) + self.observe_age
+        if dim != want:
+            raise ValueError(f"model {options.path}: observation size {dim}, expected {want}")
+
+    def reset(self) -> None:
+        super().reset()
+        self.prev[:] = 0.0
+
+    def act(self, state, follower_view, obs):
+        a = self.reference_actions(state, follower_view).reshape(len(state), 1 + self.n, 2)
+        B, n = len(state), self.n
+        lay = self.policy.layout
+        fv = np.asarray(follower_view, dtype=float)
+        followers = np.asarray(state, dtype=float)[:, lay.followers].reshape(B, n, -1)
+        fo = follower_observations(fv[:, lay.leader], followers, self.slots, self.prev, self.d)
+        fo = np.clip(fo, -OBS_LIMIT, OBS_LIMIT).astype(np.float32).reshape(B * n, -1)
+        if not self.pure:
+            fo = np.concatenate([fo, np.clip(a[:, 1:], -1, 1).reshape(B * n, 2)], axis=1)
+        if self.observe_age:
+            age = np.zeros(B) if self.policy.leader_age is None else self.policy.leader_age
+            fo = np.concatenate([fo, np.repeat(age, n)[:, None]], axis=1)
+        r = np.asarray(self.ctrl.act(fo.astype(np.float32)), dtype=float).reshape(B, n, 2)
+        if self.pure:
+            fa = np.clip(r, -1.0, 1.0)
+        else:
+            fa, _ = residual_action(a[:, 1:], r, self.alpha)
+        a[:, 1:] = fa
+        self.prev = np.clip(fa, -1.0, 1.0)
+        return a.reshape(B, -1)
+
+
 # kind -> Agent class, called as ``cls(env_config, spec.options, batch)``
 AGENTS: dict[str, type[Agent]] = {
     "reference": ReferenceAgent,
     "classical": ClassicalAgent,
-    "model": ModelAgent,
+    "model": ModelAgent,  # a followers' run builds a FollowerModelAgent (see build)
 }
 
 
@@ -564,4 +650,8 @@ def build(spec: ControllerSpec, cfg, batch: int) -> Agent:
     """The :class:`Agent` of ``spec`` for env config ``cfg`` and ``batch`` episodes."""
     if spec.kind not in AGENTS:
         raise ValueError(f"controller kind must be one of {tuple(AGENTS)}, got {spec.kind!r}")
+    if spec.kind == "model" and AGENTS["model"] is ModelAgent:
+        run = json.loads((Path(spec.options.path) / "config.json").read_text())
+        if run.get("agent") == "followers":
+            return FollowerModelAgent(cfg, spec.options, batch)
     return AGENTS[spec.kind](cfg, spec.options, batch)

@@ -52,7 +52,10 @@ class Scenario:
     def __post_init__(self) -> None:
         check_positive("seconds", self.seconds)
         check_nonnegative("skip_seconds", self.skip_seconds)
-        self.link()  # validates comm_delay, comm_jitter, comm_dropout
+        try:  # validates comm_delay, comm_jitter, comm_dropout
+            self.link()
+        except ValueError as e:
+            raise ValueError(f"scenario {self.name!r}: comm_{e}") from None
         if len(self.state_noise) != 3:
             raise ValueError(f"state_noise must have 3 entries, got {self.state_noise!r}")
         for i, x in enumerate(self.state_noise):

@@ -12,7 +12,7 @@ from wmrf_env.comm import LeaderLink
 from wmrf_env.config import FormationConfig
 from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.engine import FormationEngine
-from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation
+from wmrf_env.formation import formation_to_pose
 from wmrf_env.interface import (
     FOLLOWER_OBS,
     LEADER_OBS,
@@ -20,6 +20,7 @@ from wmrf_env.interface import (
     StateLayout,
     action_scale,
     agent_names,
+    follower_observations,
 )
 
 __all__ = ["FOLLOWER_OBS", "LEADER_OBS", "OBS_LIMIT", "FormationTask", "check_action"]
@@ -92,8 +93,10 @@ class FormationTask:
             self.engine.restore_rows(snap, bad)
             for b in bad:
                 reasons[b] = "non_finite_state"
-        if self.link is not None:
-            self.link.send(self.engine.leader)
+        if self.link is not None:  # a restored (non-finite) row did not step: nothing sent
+            ok = np.flatnonzero(finite)
+            if ok.size:
+                self.link.send(self.engine.leader[ok], rows=ok)
         e = self.engine.leader_error()
         fe = self.engine.formation_error()
         rho = self.engine.formation()[..., 0]
@@ -146,20 +149,16 @@ class FormationTask:
         lo[:, 7:9] = ahead.vel
         lo[:, 9:11] = self.prev_action[:, 0]
         lo[:, 11] = eng.t / cfg.episode_seconds
-        fo = np.empty((self.B, self.n, len(FOLLOWER_OBS)))
         if self.n:
-            seen = self.seen_leader()
-            if self.link is None:
-                fo[..., 0:3] = eng.formation_error()
-            else:  # the formation relative to the leader the followers received
-                X = poses_to_formation(
-                    seen[:, None, POSE], eng.followers[..., POSE], eng.leader_d()
-                )
-                fo[..., 0:3] = formation_error(X, eng.slots[None])
-            fo[..., 3:5] = eng.followers[..., VEL]
-            fo[..., 5:7] = seen[:, None, VEL]
-            fo[..., 7:10] = eng.slots[None]
-            fo[..., 10:12] = self.prev_action[:, 1:]
+            fo = follower_observations(
+                self.seen_leader(),
+                eng.followers,
+                eng.slots,
+                self.prev_action[:, 1:],
+                eng.leader_d(),
+            )
+        else:
+            fo = np.empty((self.B, 0, len(FOLLOWER_OBS)))
         if cfg.obs_noise > 0.0 and rng is not None:
             # one Generator per env (a list), or one for a single env
             rngs = rng if isinstance(rng, (list, tuple)) else [rng]

@@ -355,6 +355,10 @@ class FormationParallelEnv(ParallelEnv):
         """
         return self.task.follower_view()[0]
 
+    def link_age(self) -> np.ndarray:
+        """``(1,)``: how old (s) the leader state the followers hold is (0 without a link)."""
+        return self.task.link_age()
+
     def render(self):
         return self._renderer.render()
 
@@ -425,6 +429,10 @@ class _GymBase(gym.Env, abc.ABC):
         the default perfect link.
         """
         return self.task.follower_view()[0]
+
+    def link_age(self) -> np.ndarray:
+        """``(1,)``: how old (s) the leader state the followers hold is (0 without a link)."""
+        return self.task.link_age()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
