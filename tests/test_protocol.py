@@ -108,3 +108,29 @@ def test_bench_resolves_a_shipped_model_by_name():
     spec = bc.resolve_controller("residual_leader_v1_s0")
     assert spec.kind == "model" and spec.name == "residual_leader_v1_s0"
     assert spec.options.which == "final"
+
+
+class _Constant:
+    """A stand-in model: the same action for every observation."""
+
+    def __init__(self, a):
+        self.a = np.asarray(a, dtype=np.float32)
+
+    def predict(self, obs, deterministic=True):
+        return np.tile(self.a, (len(obs), 1)), None
+
+
+def test_follower_validation_floors_lost_formations():
+    """A follower policy that drives away loses the formation: it scores the 5 m floor (it
+    scored 0 when the first lost formation stopped the evaluation before 5 s)."""
+    from training.config import TrainConfig
+    from training.evaluate import run_follower_episodes
+
+    env = {"episode_seconds": 8.0, "rho_limits": [0.05, 5.0]}  # lost within 5 s
+    base = dict(agent="followers", env=env, val_seeds=(900001, 900002))
+    away = TrainConfig(mode="pure", eval_seconds=8.0, **base)
+    rmse = run_follower_episodes(_Constant([1.0, 1.0]), None, away)
+    np.testing.assert_array_equal(rmse, [5.0, 5.0])
+    keep = TrainConfig(mode="residual", eval_seconds=8.0, **base)
+    rmse = run_follower_episodes(_Constant([0.0, 0.0]), None, keep)  # the reference itself
+    assert np.all((rmse > 0) & (rmse < 0.5))

@@ -126,6 +126,9 @@ def summarize(x: np.ndarray) -> dict[str, Any]:
 def run_follower_episodes(model, obs_stats: ObsStats | None, cfg) -> np.ndarray:
     """Formation RMSE ``sqrt(mean_t |X - X^d|^2)`` (after 5 s) per validation seed.
 
+    Each formation counts until its episode ends; one that is lost (terminated before the
+    time limit) scores at least ``max_tracking_error`` (5 m), as in ``wmrf bench``.
+
     The policy is a follower policy trained with :class:`~wmrf_env.sb3.SharedFollowerVecEnv`.
     """
     from wmrf_env.sb3 import SharedFollowerVecEnv
@@ -142,14 +145,23 @@ def run_follower_episodes(model, obs_stats: ObsStats | None, cfg) -> np.ndarray:
     B, n = len(cfg.val_seeds), venv.n
     se = np.zeros(B)
     cnt = np.zeros(B)
+    alive = np.ones(B, dtype=bool)
+    failed = np.zeros(B, dtype=bool)
     skip = int(round(min(5.0, 0.5 * cfg.eval_seconds) / env_cfg.resolved_step_dt))
     for k in range(env_cfg.max_steps):
         step_obs, _, dones, infos = venv.step(ctrl.act(obs))
         obs = np.asarray(step_obs)
+        done = dones.reshape(B, n)[:, 0]
+        # a finished formation's info is its next episode's (same-step autoreset): not counted
         fe = np.array([i["formation_error"] for i in infos]).reshape(B, n, 3)
-        if k >= skip:
-            se += np.sum(fe**2, axis=(1, 2)) / n
-            cnt += 1
-        if dones.any():
+        counted = alive & ~done & (k >= skip)
+        se += counted * np.sum(fe**2, axis=(1, 2)) / n
+        cnt += counted
+        truncated = np.array([bool(infos[i * n].get("TimeLimit.truncated")) for i in range(B)])
+        failed |= alive & done & ~truncated
+        alive &= ~done
+        if not alive.any():
             break
-    return np.sqrt(se / np.maximum(cnt, 1))
+    rmse = np.sqrt(se / np.maximum(cnt, 1))
+    # a lost formation scores at least the env's failure floor, never better than tracking
+    return np.where(failed, np.maximum(rmse, env_cfg.max_tracking_error), rmse)
