@@ -662,20 +662,23 @@ def test_option_dataclasses_build_nested_mappings():
 
 
 # -- privileged bounds and the headroom table ------------------------------------------------
+def _quiet_bench(tmp_path, **kw):
+    """``run_bench`` in-process into ``tmp_path / "b"``, without plots or progress lines."""
+    return run_bench(
+        out=tmp_path / "b", workers=1, plots=False, progress=False, stream=io.StringIO(), **kw
+    )
+
+
 def test_privileged_d_reads_the_plants_d_only_where_it_differs(tmp_path):
     """Oracle: with the nominal d (``train``) the privileged MPC is ``reference_d`` exactly;
     with a randomized d (``mismatch``) it acts differently."""
-    r = run_bench(
+    r = _quiet_bench(
+        tmp_path,
         suite="standard",
         controllers=["reference", "reference_d", "privileged_d_paper"],
         scenarios=["train", "mismatch"],
         seeds=[1],
         seconds=3.0,
-        out=tmp_path / "b",
-        workers=1,
-        plots=False,
-        progress=False,
-        stream=io.StringIO(),
     )
     rmse = {(c["controller"], c["scenario"]): c["episodes"][0]["leader_rmse"] for c in r["cells"]}
     assert rmse[("privileged_d_paper", "train")] == rmse[("reference_d", "train")]
@@ -762,17 +765,13 @@ def test_link_scenarios_feed_the_predictor_its_packet_age(tmp_path):
         ages.append(m.age.copy())
     ages = np.array(ages[30:])
     assert np.all((ages >= 0.1 - 1e-12) & (ages <= 0.3 + 1e-12))  # delay 0.1 + U[0, 0.2]
-    r = run_bench(
+    r = _quiet_bench(
+        tmp_path,
         suite="standard-v2",
         controllers=["reference_smooth", "reference_predictor_stamped"],
         scenarios=["comm_jitter"],
         seeds=[100001],
         seconds=8.0,
-        out=tmp_path / "b",
-        workers=1,
-        plots=False,
-        progress=False,
-        stream=io.StringIO(),
     )
     assert all(c["status"] == "ok" for c in r["cells"])  # horizon="age" got its ages
     fr = {c["controller"]: c["episodes"][0]["formation_rmse"] for c in r["cells"]}

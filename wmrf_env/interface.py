@@ -187,19 +187,23 @@ def follower_observations(
     slots: np.ndarray,
     prev_action: np.ndarray,
     d,
+    error: np.ndarray | None = None,
 ) -> np.ndarray:
     """The followers' :data:`FOLLOWER_OBS` (B, n, 12) in float64, before noise and clipping.
 
     ``leader_seen`` (B, 6) is the leader's state block as the followers hold it (over the
     link), ``followers`` (B, n, 6) their own states, ``slots`` (n, 3) the desired
     ``[rho, psi, beta]``, ``prev_action`` (B, n, 2) their previous normalised actions and ``d``
-    the leader's centroid offset (a float or (B, 1)). The envs and ``wmrf bench`` both build
-    the followers' observations with it.
+    the leader's centroid offset (a float or (B, 1)); ``error`` (B, n, 3), if given, is the
+    formation error already computed for ``leader_seen``. The envs and ``wmrf bench`` both
+    build the followers' observations with it.
     """
     B, n = followers.shape[:2]
-    X = poses_to_formation(leader_seen[:, None, POSE], followers[..., POSE], d)
+    if error is None:
+        X = poses_to_formation(leader_seen[:, None, POSE], followers[..., POSE], d)
+        error = formation_error(X, np.asarray(slots)[None])
     fo = np.empty((B, n, len(FOLLOWER_OBS)))
-    fo[..., 0:3] = formation_error(X, np.asarray(slots)[None])
+    fo[..., 0:3] = error
     fo[..., 3:5] = followers[..., VEL]
     fo[..., 5:7] = leader_seen[:, None, VEL]
     fo[..., 7:10] = np.asarray(slots)[None]

@@ -158,6 +158,25 @@ class ResidualConfig:
         """Residual entries per robot (2 per channel)."""
         return 2 * len(self.channels)
 
+    def reference_policy(
+        self, cfg, batch: int, follower_mpc: MPCConfig | None = None
+    ) -> ReferencePolicy:
+        """The reference policy this setup names, for env config ``cfg`` and ``batch`` envs.
+
+        Its MPC, ATSMC, compensation, integral action and the followers' predictor.
+        """
+        return ReferencePolicy(
+            cfg,
+            self.mpc,
+            self.atsmc,
+            compensation=self.compensation,
+            batch=batch,
+            lateral_integral=self.lateral_integral,
+            lateral_window=self.lateral_window,
+            follower_mpc=follower_mpc,
+            predictor=self.predictor,
+        )
+
 
 def tracking_reward(
     residual: ResidualConfig, error: np.ndarray, t: np.ndarray, applied: np.ndarray, dt: float
@@ -244,17 +263,7 @@ class ResidualController:
                 f"leader_action={cfg.leader_model.command!r}"
             )
         self.offset_leader = "torque" in residual.channels and not self.torque[0]
-        self.policy = ReferencePolicy(
-            cfg,
-            residual.mpc,
-            residual.atsmc,
-            compensation=residual.compensation,
-            batch=batch,
-            lateral_integral=residual.lateral_integral,
-            lateral_window=residual.lateral_window,
-            follower_mpc=follower_mpc,
-            predictor=residual.predictor,
-        )
+        self.policy = residual.reference_policy(cfg, batch, follower_mpc)
         self.u_max = np.asarray(cfg.u_max)
         self.dt = cfg.resolved_step_dt
         self.steps = 0  # env steps (over the batch) taken, for the warm-up

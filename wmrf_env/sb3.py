@@ -159,16 +159,7 @@ class SharedFollowerVecEnv(_Plumbing):
         if reference is None:
             self.policy = ReferencePolicy(self.venv.config, batch=num_envs)
         else:
-            self.policy = ReferencePolicy(
-                self.venv.config,
-                reference.mpc,
-                reference.atsmc,
-                compensation=reference.compensation,
-                batch=num_envs,
-                lateral_integral=reference.lateral_integral,
-                lateral_window=reference.lateral_window,
-                predictor=reference.predictor,
-            )
+            self.policy = reference.reference_policy(self.venv.config, num_envs)
         dim = len(FOLLOWER_OBS) + (2 if residual_alpha is not None else 0) + self.observe_age
         obs_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (dim,), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (2,), np.float32)

@@ -595,8 +595,13 @@ class FollowerModelAgent(ReferenceAgent):
 
         self.ctrl = ctrl = load_controller(options.path, options.which)
         res = ctrl.residual
-        ref = ReferenceOptions(
-            mpc=res.mpc, atsmc=res.atsmc, compensation=res.compensation, predictor=res.predictor
+        ref = ReferenceOptions(  # the reference of the run's training env
+            mpc=res.mpc,
+            atsmc=res.atsmc,
+            compensation=res.compensation,
+            lateral_integral=res.lateral_integral,
+            lateral_window=res.lateral_window,
+            predictor=res.predictor,
         )
         super().__init__(cfg, ref, batch)
         self.pure = ctrl.mode == "pure"

@@ -156,6 +156,7 @@ class FormationTask:
                 eng.slots,
                 self.prev_action[:, 1:],
                 eng.leader_d(),
+                error=eng.formation_error() if self.link is None else None,  # cached
             )
         else:
             fo = np.empty((self.B, 0, len(FOLLOWER_OBS)))

@@ -147,7 +147,33 @@ class _Renderer:
             self.window = None
 
 
-class FormationParallelEnv(ParallelEnv):
+class _GlobalState:
+    """The global-state views shared by the PettingZoo and Gymnasium envs (one task, B = 1)."""
+
+    task: FormationTask
+
+    def state(self) -> np.ndarray:
+        """Global state (float32): leader, followers, reference pose and velocity, ``t``."""
+        return self.task.state()[0]
+
+    def full_state(self) -> np.ndarray:
+        """``state()`` in float64 (what controllers such as the reference policy read)."""
+        return self.task.state64()[0]
+
+    def follower_view(self) -> np.ndarray:
+        """``full_state()`` with the leader as the followers received it over the leader link.
+
+        Pass it as the reference policy's ``follower_view``; equal to ``full_state()`` with
+        the default perfect link.
+        """
+        return self.task.follower_view()[0]
+
+    def link_age(self) -> np.ndarray:
+        """``(1,)``: how old (s) the leader state the followers hold is (0 without a link)."""
+        return self.task.link_age()
+
+
+class FormationParallelEnv(_GlobalState, ParallelEnv):
     """Leader-follower formation of nonholonomic wheeled robots (PettingZoo Parallel API).
 
     ## Description
@@ -340,25 +366,6 @@ class FormationParallelEnv(ParallelEnv):
             self.render()
         return obs, rewards, terms, truncs, infos
 
-    def state(self) -> np.ndarray:
-        return self.task.state()[0]
-
-    def full_state(self) -> np.ndarray:
-        """``state()`` in float64 (what controllers such as the reference policy read)."""
-        return self.task.state64()[0]
-
-    def follower_view(self) -> np.ndarray:
-        """``full_state()`` with the leader as the followers received it over the leader link.
-
-        Pass it as the reference policy's ``follower_view``; equal to ``full_state()`` with
-        the default perfect link.
-        """
-        return self.task.follower_view()[0]
-
-    def link_age(self) -> np.ndarray:
-        """``(1,)``: how old (s) the leader state the followers hold is (0 without a link)."""
-        return self.task.link_age()
-
     def render(self):
         return self._renderer.render()
 
@@ -375,7 +382,7 @@ GYM_VERSION_HISTORY = """
 """
 
 
-class _GymBase(gym.Env, abc.ABC):
+class _GymBase(_GlobalState, gym.Env, abc.ABC):
     metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
 
     #: config fields that default differently in this view (when no ``config`` is passed)
@@ -413,26 +420,6 @@ class _GymBase(gym.Env, abc.ABC):
     @abc.abstractmethod
     def _info(self, reasons) -> dict:
         """The agent's info dict for termination ``reasons`` (None at reset)."""
-
-    def state(self) -> np.ndarray:
-        """Global state, as ``FormationParallelEnv.state()``."""
-        return self.task.state()[0]
-
-    def full_state(self) -> np.ndarray:
-        """``state()`` in float64 (what controllers such as the reference policy read)."""
-        return self.task.state64()[0]
-
-    def follower_view(self) -> np.ndarray:
-        """``full_state()`` with the leader as the followers received it over the leader link.
-
-        Pass it as the reference policy's ``follower_view``; equal to ``full_state()`` with
-        the default perfect link.
-        """
-        return self.task.follower_view()[0]
-
-    def link_age(self) -> np.ndarray:
-        """``(1,)``: how old (s) the leader state the followers hold is (0 without a link)."""
-        return self.task.link_age()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
