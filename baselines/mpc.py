@@ -639,6 +639,17 @@ class BatchedMPC:
         self._plan_age[rows] = 0
         self._u_prev[rows] = 0.0
 
+    def override(self, rows: np.ndarray, u: np.ndarray) -> None:
+        """The commands ``u`` (Q, 2) were issued instead of this period's plan for ``rows``.
+
+        ``rows`` (Q,) bool: those QPs start their next period (rate bounds (15)) from ``u``
+        and drop their plan (its shifted fallback no longer applies).
+        """
+        rows = np.asarray(rows, dtype=bool)
+        self._u_prev[rows] = np.asarray(u, dtype=float)[rows]
+        self._has_plan[rows] = False
+        self._plan_age[rows] = 0
+
     def reset(self) -> None:
         """Forget the previous plans and inputs (solvers stay built; warm starts are kept)."""
         Q, Nc = self.Q, self.config.Nc

@@ -27,7 +27,7 @@ import numpy as np
 
 from baselines.mpc import MPCConfig
 from baselines.predictor import LeaderPredictor, PredictorConfig, guard_speed
-from baselines.reference import ReferenceController
+from baselines.reference import RecoveryConfig, ReferenceController
 from wmrf_env._validation import check_nonnegative
 from wmrf_env.config import FormationConfig
 from wmrf_env.dynamics import POSE, THETA, VEL, Z
@@ -84,6 +84,10 @@ class ReferencePolicy(FormationPolicyBase):
         state they received (``follower_view``) extrapolated to the present by
         :class:`~baselines.predictor.LeaderPredictor`; with ``horizon="age"`` set
         ``leader_age`` (B,) s before each call. None: they read it as received.
+    recovery:
+        A :class:`~baselines.reference.RecoveryConfig`: followers far from their slots (as
+        they see the leader, after the predictor) track them by Kanayama's law instead of
+        their MPC. None: always the MPC (the paper's controller).
     batch:
         Number of envs acted for at once (states of shape ``(batch, S)``); with ``batch=1``
         an unbatched state ``(S,)`` gives unbatched actions.
@@ -102,6 +106,7 @@ class ReferencePolicy(FormationPolicyBase):
         lateral_integral: float = 0.0,
         lateral_window: float = 0.1,
         predictor: PredictorConfig | None = None,
+        recovery: RecoveryConfig | None = None,
     ) -> None:
         self.cfg = cfg = config
         self.lateral_integral = check_nonnegative("lateral_integral", lateral_integral)
@@ -129,6 +134,7 @@ class ReferencePolicy(FormationPolicyBase):
             follower_mpc=follower_mpc,
             follower_u_ref=follower_u_ref,
             batch=batch,
+            recovery=recovery,
         )
         self._bind(cfg, batch)
         #: (B,) the leader MPC's ``d`` (``include_d``) per env; None: the model's. Setting it

@@ -9,10 +9,19 @@ robot, and is re-exported here.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from baselines.mpc import BatchedFollowerMPC, BatchedLeaderMPC, MPCConfig
-from wmrf_env.formation import poses_to_formation
+from baselines.classical import ClassicalConfig, kanayama
+from baselines.mpc import (
+    BatchedFollowerMPC,
+    BatchedLeaderMPC,
+    MPCConfig,
+    rigid_follower_velocity,
+)
+from wmrf_env._validation import check_nonnegative, check_range
+from wmrf_env.formation import formation_to_pose, poses_to_formation, wrap_angle
 from wmrf_env.params import RobotParams
 from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
 from wmrf_env.robots.velocity_loop import (
@@ -26,10 +35,42 @@ from wmrf_env.trajectories import ReferenceSample
 __all__ = [
     "INNER_LOG_KEYS",
     "LeaderLoopState",
+    "RecoveryConfig",
     "ReferenceController",
     "inner_steps",
     "leader_period",
 ]
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """A follower far from its slot tracks it with Kanayama's law instead of its MPC.
+
+    The follower MPC (14)/(19) is linearised at ``X^d``; far from it (a follower that fell
+    behind a leader speeding up from rest, or that crossed to the other side of it) the
+    linear model no longer describes the geometry and the MPC can drive the follower away.
+    Each period, a follower with ``|wrap(psi - psi^d)| > psi_dev`` or ``|rho - rho^d| >
+    rho_dev`` (measured from the leader it receives) gets Kanayama's command towards its slot
+    pose (eq. (5)) with the rigid-formation velocity (:mod:`baselines.classical`, gains
+    ``k1``-``k3``), clipped to the MPC's input box (15); its MPC then starts from that command.
+    Not part of the paper's controller: an option (off by default).
+    """
+
+    psi_dev: float = 0.5  # rad
+    rho_dev: float = 0.3  # m
+    k1: float = 2.0  # 1/s
+    k2: float = 1.0  # 1/m^2
+    k3: float = 2.0  # 1/m
+
+    def __post_init__(self) -> None:
+        check_range("psi_dev", self.psi_dev, 0.0, np.pi, lo_open=True)
+        check_range("rho_dev", self.rho_dev, 0.0, 1e6, lo_open=True)
+        for name in ("k1", "k2", "k3"):
+            check_nonnegative(name, getattr(self, name))
+
+    @property
+    def gains(self) -> ClassicalConfig:
+        return ClassicalConfig(k1=self.k1, k2=self.k2, k3=self.k3)
 
 
 class ReferenceController:
@@ -54,6 +95,9 @@ class ReferenceController:
         rigid-formation velocity from the leader's reference velocity each period.
     batch:
         Number of formations controlled at once.
+    recovery:
+        Followers far from their slots track them with Kanayama's law
+        (:class:`RecoveryConfig`); ``None`` (the paper's controller): always the MPC.
     """
 
     def __init__(
@@ -65,7 +109,13 @@ class ReferenceController:
         follower_mpc: MPCConfig | None = None,
         follower_u_ref=None,
         batch: int = 1,
+        recovery: RecoveryConfig | None = None,
     ) -> None:
+        if not (recovery is None or isinstance(recovery, RecoveryConfig)):
+            raise TypeError(f"recovery must be a RecoveryConfig or None, got {recovery!r}")
+        self.recovery = recovery
+        #: (B, n) bool: the followers that tracked their slots by Kanayama's law last period
+        self.recovering = np.zeros((batch, len(np.atleast_2d(desired))), dtype=bool)
         self.model = model or RobotParams()
         desired = np.asarray(desired, dtype=float)
         if desired.ndim != 2 or desired.shape[1] != 3:
@@ -94,6 +144,7 @@ class ReferenceController:
 
     def reset(self) -> None:
         self.leader_mpc.reset()
+        self.recovering[:] = False
         if self.follower_mpc is not None:
             self.follower_mpc.reset()
 
@@ -101,6 +152,7 @@ class ReferenceController:
         """New episodes for formations ``envs`` of the batch."""
         envs = np.atleast_1d(np.asarray(envs))
         self.leader_mpc.reset_rows(envs)
+        self.recovering[envs] = False
         if self.follower_mpc is not None:
             rows = (envs[:, None] * self.n + np.arange(self.n)[None]).reshape(-1)
             self.follower_mpc.reset_rows(rows)
@@ -143,11 +195,34 @@ class ReferenceController:
             cmds = self.follower_mpc(
                 X, lv, d, leader_ref_vel=np.reshape(ref.vel, (B, 2)), active=active
             )
+            if self.recovery is not None:
+                cmds = self._recover(cmds, X, lp, lv, fp, active)
         else:
             cmds = np.zeros((B, 0, 2))
         if single:
             return vd[0], cmds[0]
         return vd, cmds
+
+    def _recover(self, cmds, X, lp, lv, fp, active) -> np.ndarray:
+        """Kanayama's command for the followers far from their slots (:class:`RecoveryConfig`)."""
+        rc, fm = self.recovery, self.follower_mpc
+        assert rc is not None and fm is not None
+        e = X - self.desired[None]
+        far = (np.abs(wrap_angle(e[..., 1])) > rc.psi_dev) | (np.abs(e[..., 0]) > rc.rho_dev)
+        if active is not None:
+            far &= np.asarray(active, dtype=bool)[:, None]
+            self.recovering[active] = far[active]
+        else:
+            self.recovering = far
+        if not far.any():
+            return cmds
+        want = formation_to_pose(lp[:, None, :], self.desired[None], self.model.d)
+        vel = rigid_follower_velocity(self.desired[None], lv[:, None, :])
+        lo, hi = fm.config.u_bounds
+        kc = np.clip(kanayama(fp, want, vel, rc.gains), lo, hi)
+        out = np.where(far[..., None], kc, cmds)
+        fm.override(far.reshape(-1), out.reshape(-1, 2))
+        return out
 
     def diagnostics(self) -> dict:
         """Solver summaries: the leader MPC, and one entry per follower (all formations)."""

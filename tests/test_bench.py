@@ -802,3 +802,27 @@ def test_link_and_predictor_inputs_name_the_parameter():
 
     with pytest.raises(ValueError, match="predictor.guard caps velocity commands"):
         ReferencePolicy(cfg, predictor=PredictorConfig(guard=0.5))
+
+
+def test_the_predictors_recovery_keeps_the_formation_the_mpc_loses(tmp_path, monkeypatch):
+    """Oracle: on seed 100029 the leader speeds up from rest to ~3.8 m/s and the plain
+    follower MPC, linearised at its slot, loses the formation within 2 s; the predictor's
+    recovery mode (Kanayama's law far from the slot) keeps it, and without a delay the
+    predictor's followers see the leader as the reference's do."""
+    smooth = bc.resolve_controller("reference_smooth")
+    rec = bc.ControllerSpec(
+        "smooth_recovery", "reference", dataclasses.replace(smooth.options, recovery={})
+    )
+    monkeypatch.setitem(bc.BUILTIN, "smooth_recovery", rec)
+    r = _quiet_bench(
+        tmp_path,
+        suite="standard-v2",
+        controllers=["reference_smooth", "smooth_recovery", "reference_predictor"],
+        scenarios=["train"],
+        seeds=[100029],
+        seconds=3.0,
+    )
+    ep = {c["controller"]: c["episodes"][0] for c in r["cells"]}
+    assert ep["reference_smooth"]["failure_reason"] == "formation_lost"
+    assert ep["smooth_recovery"]["failure_reason"] == ""
+    assert ep["reference_predictor"]["failure_reason"] == ""

@@ -145,6 +145,20 @@ def from_mapping(cls: type, data: Mapping[str, Any], *, where: str | None = None
     return cls(**kw)
 
 
+def config_field(obj: Any, name: str, cls: type, *, where: str, optional: bool = True) -> None:
+    """Build ``obj.name`` (a frozen dataclass's field) from a mapping, or check its type.
+
+    A mapping becomes ``cls`` (:func:`from_mapping`, labelled ``where``); ``None`` passes
+    when ``optional``; anything else that is not a ``cls`` is a ``TypeError`` naming it.
+    """
+    value = getattr(obj, name)
+    if isinstance(value, Mapping):
+        object.__setattr__(obj, name, from_mapping(cls, value, where=where))
+    elif not (isinstance(value, cls) or (optional and value is None)):
+        kinds = f"a {cls.__name__}, a mapping" + (" or None" if optional else "")
+        raise TypeError(f"{name} must be {kinds}, got {value!r}")
+
+
 def validate_seeds(seeds, where: str = "seeds") -> tuple[int, ...]:
     """A non-empty tuple of distinct integers >= 0, or ``ValueError`` naming the problem."""
     if isinstance(seeds, (str, bytes)) or not hasattr(seeds, "__iter__"):

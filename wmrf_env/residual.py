@@ -29,7 +29,6 @@ Wrappers: :class:`ResidualEnv` (Gymnasium ``LeaderTrackingEnv`` / ``FormationEnv
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
@@ -43,7 +42,8 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 from baselines.mpc import MPCConfig
 from baselines.policy import ReferencePolicy
 from baselines.predictor import PredictorConfig
-from wmrf_env._validation import check_int, check_nonnegative, check_positive, from_mapping
+from baselines.reference import RecoveryConfig
+from wmrf_env._validation import check_int, check_nonnegative, check_positive, config_field
 from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.interface import OBS_LIMIT
 from wmrf_env.robots.atsmc import ATSMCConfig
@@ -105,27 +105,17 @@ class ResidualConfig:
     lateral_window: float = 0.1  # m
     #: the followers' leader predictor of the reference (baselines.predictor); None: none
     predictor: PredictorConfig | None = None
+    #: the followers' recovery mode of the reference (baselines.reference.RecoveryConfig)
+    recovery: RecoveryConfig | None = None
     #: followers (SharedFollowerVecEnv, the bench): append the age (s) of the leader state
     #: each follower holds over the link (its time stamp) to its observation
     observe_link_age: bool = False
 
     def __post_init__(self) -> None:
         for name, cls in (("mpc", MPCConfig), ("atsmc", ATSMCConfig)):
-            value = getattr(self, name)
-            if isinstance(value, Mapping):
-                object.__setattr__(self, name, from_mapping(cls, value, where=f"residual.{name}"))
-            elif not isinstance(value, cls):
-                raise TypeError(f"{name} must be a {cls.__name__} or a mapping, got {value!r}")
-        if isinstance(self.predictor, Mapping):
-            object.__setattr__(
-                self,
-                "predictor",
-                from_mapping(PredictorConfig, self.predictor, where="residual.predictor"),
-            )
-        elif not (self.predictor is None or isinstance(self.predictor, PredictorConfig)):
-            raise TypeError(
-                f"predictor must be a PredictorConfig or a mapping, got {self.predictor!r}"
-            )
+            config_field(self, name, cls, where=f"residual.{name}", optional=False)
+        config_field(self, "predictor", PredictorConfig, where="residual.predictor")
+        config_field(self, "recovery", RecoveryConfig, where="residual.recovery")
         a = np.atleast_1d(np.asarray(self.alpha, dtype=float))
         if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)) or np.any(a < 0):
             raise ValueError(f"alpha must be >= 0 (a float or one per agent), got {self.alpha!r}")
@@ -163,7 +153,7 @@ class ResidualConfig:
     ) -> ReferencePolicy:
         """The reference policy this setup names, for env config ``cfg`` and ``batch`` envs.
 
-        Its MPC, ATSMC, compensation, integral action and the followers' predictor.
+        Its MPC, ATSMC, compensation, integral action, the followers' predictor and recovery.
         """
         return ReferencePolicy(
             cfg,
@@ -175,6 +165,7 @@ class ResidualConfig:
             lateral_window=self.lateral_window,
             follower_mpc=follower_mpc,
             predictor=self.predictor,
+            recovery=self.recovery,
         )
 
 

@@ -30,7 +30,9 @@ they differ, ``atsmc``, ``compensation``, and ``limits``: the ATSMC gets the sce
   ``residual_leader_v1.json``;
 * ``reference_predictor``, ``reference_predictor_stamped``: ``reference_smooth`` whose
   followers extrapolate the leader they receive over the nominal 0.2 s delay, or over each
-  packet's age (:mod:`baselines.predictor`), with a 0.5 m speed guard behind the leader;
+  packet's age (:mod:`baselines.predictor`), with a 0.5 m speed guard behind the leader and
+  the recovery mode (:class:`~baselines.reference.RecoveryConfig`: a follower more than
+  0.5 rad or 0.3 m from its slot tracks it by Kanayama's law);
 * ``privileged_d_paper``, ``privileged_d``, ``privileged_d_disturbance`` (not deployable, on
   request): ``reference_d`` and ``reference_d_tuned`` whose leader MPC predicts with the
   plant's true ``d``, the last plus a feed-forward of the true disturbance;
@@ -65,10 +67,11 @@ from baselines.classical import ClassicalConfig, ClassicalPolicy
 from baselines.mpc import MPCConfig
 from baselines.policy import ReferencePolicy
 from baselines.predictor import PredictorConfig
+from baselines.reference import RecoveryConfig
 from training import models as shipped_models
 from training.config import TrainConfig
 from training.stats_io import STATS_FILE
-from wmrf_env._validation import from_mapping
+from wmrf_env._validation import config_field, from_mapping
 from wmrf_env.bench.suites import COMMON
 from wmrf_env.config import Role, make_config
 from wmrf_env.interface import (
@@ -103,16 +106,12 @@ class ReferenceOptions:
     privileged: tuple[str, ...] = ()
     #: the followers' leader predictor (baselines.predictor); None: they use what they receive
     predictor: PredictorConfig | None = None
+    #: followers far from their slots track them by Kanayama's law (baselines.reference)
+    recovery: RecoveryConfig | None = None
 
     def __post_init__(self) -> None:
-        if isinstance(self.predictor, Mapping):
-            object.__setattr__(
-                self, "predictor", from_mapping(PredictorConfig, self.predictor, where="predictor")
-            )
-        elif not (self.predictor is None or isinstance(self.predictor, PredictorConfig)):
-            raise TypeError(
-                f"predictor must be a PredictorConfig or a mapping, got {self.predictor!r}"
-            )
+        config_field(self, "predictor", PredictorConfig, where="predictor")
+        config_field(self, "recovery", RecoveryConfig, where="recovery")
         if isinstance(self.privileged, str):
             raise ValueError(
                 f"privileged must be a list of entries of {PRIVILEGED}, got the string "
@@ -126,12 +125,8 @@ class ReferenceOptions:
             )
         object.__setattr__(self, "privileged", priv)
         for name in ("mpc", "atsmc", "follower_mpc"):
-            value = getattr(self, name)
             cls = ATSMCConfig if name == "atsmc" else MPCConfig
-            if isinstance(value, Mapping):
-                object.__setattr__(self, name, from_mapping(cls, value, where=name))
-            elif not (isinstance(value, cls) or (value is None and name == "follower_mpc")):
-                raise TypeError(f"{name} must be a {cls.__name__} or a mapping, got {value!r}")
+            config_field(self, name, cls, where=name, optional=name == "follower_mpc")
 
 
 Checkpoint = Literal["best", "final", "checkpoint"]  # the model folders of a training run
@@ -265,6 +260,7 @@ BUILTIN: dict[str, ControllerSpec] = {
                     "atsmc": {"anti_windup": "projection", "boundary_layer": 0.05},
                     "limits": True,
                     "predictor": {"horizon": horizon, "accel_window": 0.1, "guard": 0.5},
+                    "recovery": {},
                 },
                 text,
             )
@@ -273,7 +269,8 @@ BUILTIN: dict[str, ControllerSpec] = {
                     "reference_predictor",
                     0.2,
                     "reference_smooth whose followers extrapolate the leader they receive over "
-                    "the nominal 0.2 s delay (pose and velocity) and keep a 0.5 m gap behind it",
+                    "the nominal 0.2 s delay (pose and velocity), keep a 0.5 m gap behind it, "
+                    "and track their slots by Kanayama's law when far from them",
                 ),
                 (
                     "reference_predictor_stamped",
@@ -463,6 +460,7 @@ class ReferenceAgent(Agent):
             lateral_integral=options.lateral_integral,
             lateral_window=options.lateral_window,
             predictor=options.predictor,
+            recovery=options.recovery,
         )
         self.n = cfg.n_followers
         self.has_estimate = options.compensation and bool(torque_mask(cfg)[0])
