@@ -224,7 +224,9 @@ def test_bench_follower_model_acts_as_its_training_env(tmp_path):
         "progress_bar=false",
         "val_seeds=[7]",
         f"env={json.dumps({**env, 'leader_link': link})}",
-        'residual={"alpha": 0.5, "predictor": {"horizon": "age"}}',
+        # a small recovery band, so that the recovery mode acts in these 60 steps
+        'residual={"alpha": 0.5, "predictor": {"horizon": "age"}, "observe_link_age": true, '
+        '"recovery": {"rho_dev": 0.02, "psi_dev": 0.05}}',
         'algo_kwargs={"n_steps": 100, "batch_size": 100, "n_epochs": 1}',
     ]
     train(load_config(None, sets), log=lambda *a: None)
@@ -256,6 +258,7 @@ def test_bench_follower_model_acts_as_its_training_env(tmp_path):
         obs, _, dones, _ = venv.step_wait()
         if dones.any():
             break
+    assert agent.policy.ctrl.recovery is not None and agent.policy.ctrl.recovering.any()
 
 
 def test_a_non_finite_row_sends_nothing_and_rollout_passes_the_age():

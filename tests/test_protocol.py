@@ -134,3 +134,22 @@ def test_follower_validation_floors_lost_formations():
     keep = TrainConfig(mode="residual", eval_seconds=8.0, **base)
     rmse = run_follower_episodes(_Constant([0.0, 0.0]), None, keep)  # the reference itself
     assert np.all((rmse > 0) & (rmse < 0.5))
+
+
+def test_paired_iqm_difference_resamples_the_seeds_jointly():
+    from training.follower_report import compare, paired_iqm_difference
+
+    rng = np.random.default_rng(0)
+    b = rng.lognormal(0.0, 1.0, 30)  # seeds differ a lot; the pairs differ by a constant
+    r = paired_iqm_difference(b - 0.1, b)
+    np.testing.assert_allclose([r["diff"], *r["ci95"]], -0.1, atol=1e-12)  # no seed noise
+    far = paired_iqm_difference(rng.permutation(b), b)  # unpaired: the CI is wide
+    assert far["ci95"][0] < -0.1 < 0.1 < far["ci95"][1]
+    rows = [
+        {"scenario": "s", "controller": c, "seed": str(i), "formation_rmse": str(v), "failed": f}
+        for c, vals in (("base", b), ("run", b - 0.1))
+        for i, (v, f) in enumerate(zip(vals, ["1"] + ["0"] * 29))
+    ]
+    out = compare(rows, {"g": ("base", ["run"])})["g"]["scenarios"]["s"]
+    assert out["base"]["lost"] == 1 and out["run"]["lost"] == 1
+    assert out["run"]["vs_base"]["diff"] == pytest.approx(-0.1)

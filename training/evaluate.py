@@ -124,7 +124,10 @@ def summarize(x: np.ndarray) -> dict[str, Any]:
 
 
 def run_follower_episodes(model, obs_stats: ObsStats | None, cfg) -> np.ndarray:
-    """Formation RMSE ``sqrt(mean_t |X - X^d|^2)`` (after 5 s) per validation seed.
+    """Formation RMSE ``sqrt(mean_t |p - p^d|^2)`` (m, after 5 s) per validation seed.
+
+    ``|p - p^d|`` is each follower's distance from its slot (mean over followers), the error
+    of ``wmrf bench``'s formation RMSE.
 
     Each formation counts until its episode ends; one that is lost (terminated before the
     time limit) scores at least ``max_tracking_error`` (5 m), as in ``wmrf bench``.
@@ -152,10 +155,10 @@ def run_follower_episodes(model, obs_stats: ObsStats | None, cfg) -> np.ndarray:
         step_obs, _, dones, infos = venv.step(ctrl.act(obs))
         obs = np.asarray(step_obs)
         done = dones.reshape(B, n)[:, 0]
-        # a finished formation's info is its next episode's (same-step autoreset): not counted
-        fe = np.array([i["formation_error"] for i in infos]).reshape(B, n, 3)
-        counted = alive & ~done & (k >= skip)
-        se += counted * np.sum(fe**2, axis=(1, 2)) / n
+        # each follower's distance from its slot at this step (a finished episode's last one)
+        dist = np.array([i["slot_distance"] for i in infos]).reshape(B, n)
+        counted = alive & (k >= skip)
+        se += counted * np.sum(dist**2, axis=1) / n
         cnt += counted
         truncated = np.array([bool(infos[i * n].get("TimeLimit.truncated")) for i in range(B)])
         failed |= alive & done & ~truncated

@@ -202,8 +202,18 @@ def plot(res: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def learning_curves(run_dirs: list[Path], path: Path, reference: float | None = None) -> bool:
-    """Validation RMSE vs env steps per run (``summary.json`` or the checkpoint's history)."""
+def learning_curves(
+    run_dirs: list[Path],
+    path: Path,
+    reference: float | None = None,
+    ylabel: str = "validation leader RMSE (mm)",
+    references: dict[str, float] | None = None,
+) -> bool:
+    """Validation RMSE vs env steps per run (``summary.json`` or the checkpoint's history).
+
+    ``reference`` (m) draws the zero-residual base as a dashed line; ``references`` draws one
+    labelled dashed line per base.
+    """
     plt = _pyplot()
     if plt is None:
         return False
@@ -225,8 +235,10 @@ def learning_curves(run_dirs: list[Path], path: Path, reference: float | None = 
         return False
     if reference is not None:
         ax.axhline(1000 * reference, color="k", ls="--", lw=1, label="base, zero residual")
+    for (label, value), ls in zip((references or {}).items(), ("--", ":", "-.")):
+        ax.axhline(1000 * value, color="k", ls=ls, lw=1, label=label)
     ax.set_xlabel("env steps")
-    ax.set_ylabel("validation leader RMSE (mm)")
+    ax.set_ylabel(ylabel)
     ax.set_title("learning curves: validation seeds, full-length episodes", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)

@@ -88,3 +88,16 @@ def formation_error(formation: np.ndarray, desired: np.ndarray) -> np.ndarray:
     """``X - X^d`` with the angle components wrapped."""
     e = np.asarray(formation, dtype=float) - np.asarray(desired, dtype=float)
     return np.concatenate([e[..., :1], wrap_angle(e[..., 1:])], axis=-1)
+
+
+def slot_distance(error: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """Followers' distances (m) from their slots, from formation errors ``X - X^d`` (..., 3).
+
+    The follower and its slot hang off the same leader point (eq. (5)), so the distance is
+    ``|rho e^{i psi} - rho^d e^{i psi^d}|`` with ``rho = rho^d + e_rho`` and ``psi - psi^d =
+    e_psi``: the position error that the benchmark's formation RMSE averages.
+    """
+    rho_d = np.asarray(slots, dtype=float)[..., 0]
+    rho = rho_d + error[..., 0]
+    sq = rho**2 + rho_d**2 - 2.0 * rho * rho_d * np.cos(error[..., 1])
+    return np.sqrt(np.maximum(sq, 0.0))

@@ -24,6 +24,7 @@ except ImportError as exc:  # pragma: no cover - exercised without the extra
     raise ImportError("wmrf_env.sb3 needs stable-baselines3: pip install 'wmrf-env[rl]'") from exc
 from gymnasium import spaces
 
+from wmrf_env.formation import slot_distance
 from wmrf_env.interface import FOLLOWER_OBS, OBS_LIMIT, residual_action
 from wmrf_env.vector import FormationVectorEnv
 
@@ -117,6 +118,34 @@ def _split_infos(info: dict[str, Any], n: int) -> list[dict[str, Any]]:
     return out
 
 
+def follower_tracking_reward(
+    residual: Any,
+    distance: np.ndarray,
+    t: np.ndarray,
+    applied: np.ndarray,
+    dt: float,
+    failed_for: np.ndarray,
+    floor: float,
+) -> np.ndarray:
+    """The followers' ``reward="tracking"`` (B, n), with ``residual`` a ``ResidualConfig``.
+
+    The leader's ``tracking_reward`` on the slot distance, plus the failure floor::
+
+        -dt ((|p - p^d| / sigma)^p [t >= t0] + w |alpha r|^2) - t_left (floor / sigma)^p
+
+    ``distance`` (B, n) m from :func:`~wmrf_env.formation.slot_distance`, ``t`` (B,) s after
+    the step, ``applied`` (B, n, 2) the scaled residuals, and ``failed_for`` (B,) the seconds
+    left in the episodes that ended by a termination this step (0 elsewhere): a lost formation
+    earns the ``floor`` distance (the env's ``max_tracking_error``, as ``wmrf bench`` scores it) for
+    the rest of its episode, so that ending an episode early never pays.
+    """
+    en = distance / residual.reward_error_scale
+    track = np.where(t[:, None] >= residual.reward_after, en**residual.reward_exponent, 0.0)
+    effort = residual.residual_effort_weight * np.sum(applied**2, axis=-1)
+    fail = failed_for * (floor / residual.reward_error_scale) ** residual.reward_exponent
+    return -dt * (track + effort) - fail[:, None]
+
+
 class SharedFollowerVecEnv(_Plumbing):
     """Followers of ``num_envs`` formations as ``num_envs * n_followers`` SB3 envs.
 
@@ -130,7 +159,11 @@ class SharedFollowerVecEnv(_Plumbing):
     fields are not used) sets the reference policy: its MPC and ATSMC settings,
     ``compensation`` and the followers' leader ``predictor``; None: the paper's; with its
     ``observe_link_age`` each observation ends with the age (s) of the leader state the
-    follower holds (after the reference action, if any). With the
+    follower holds (after the reference action, if any), and with its ``reward="tracking"``
+    the rewards are :func:`follower_tracking_reward` on the followers'
+    distances from their slots (a lost formation earns the failure floor for the rest of its
+    episode). Infos carry each follower's ``formation_error`` and ``slot_distance`` (m) of
+    the step, a finished episode's last step included. With the
     env's ``leader_link`` the followers observe, and their reference sees, the leader as
     received. Keyword arguments go to :class:`~wmrf_env.vector.FormationVectorEnv`.
     """
@@ -155,6 +188,10 @@ class SharedFollowerVecEnv(_Plumbing):
             raise ValueError(f"residual_alpha must be >= 0, got {residual_alpha!r}")
         self.alpha = residual_alpha
         self.observe_age = bool(reference is not None and reference.observe_link_age)
+        #: the ResidualConfig whose reward="tracking" replaces the env's follower rewards
+        self.tracking = (
+            reference if reference is not None and reference.reward == "tracking" else None
+        )
         self.B = num_envs
         if reference is None:
             self.policy = ReferencePolicy(self.venv.config, batch=num_envs)
@@ -218,19 +255,44 @@ class SharedFollowerVecEnv(_Plumbing):
             fa, _ = residual_action(ref[:, 1:], fa, self.alpha)
         acts = np.concatenate([ref[:, 0], fa.reshape(B, 2 * n)], axis=1)
         obs, _, term, trunc, info = self.venv.step(acts)
-        # per-follower rewards of the task (column 0 is the leader's)
-        r = self.venv.task.last_rewards[:, 1:].reshape(B * n).astype(np.float32)
         done_env = term | trunc
+        # the step's errors and times; a finished episode's are in final_info (autoreset)
+        fe = np.array(info["formation_error"], dtype=float).reshape(B, n, 3)
+        t = np.array(info["t"], dtype=float).reshape(B)
+        for i in np.flatnonzero(done_env):
+            fe[i] = info["final_info"][i]["formation_error"]
+            t[i] = info["final_info"][i]["t"]
+        dist = slot_distance(fe, self.venv.task.engine.slots)
+        if self.tracking is not None:
+            res = self._actions.reshape(B, n, 2).astype(float)
+            applied = np.clip(res, -1.0, 1.0) * (1.0 if self.alpha is None else self.alpha)
+            cfg = self.venv.config
+            left = np.where(term, np.maximum(cfg.episode_seconds - t, 0.0), 0.0)
+            r = (
+                follower_tracking_reward(
+                    self.tracking,
+                    dist,
+                    t,
+                    applied,
+                    cfg.resolved_step_dt,
+                    left,
+                    cfg.max_tracking_error,
+                )
+                .reshape(B * n)
+                .astype(np.float32)
+            )
+        else:  # per-follower rewards of the task (column 0 is the leader's)
+            r = self.venv.task.last_rewards[:, 1:].reshape(B * n).astype(np.float32)
         if done_env.any():
             self.policy.reset(np.flatnonzero(done_env))
         self._reference()
         fobs = self._follower_obs(obs)
         dones = np.repeat(done_env, n)
         infos: list[dict[str, Any]] = [{} for _ in range(B * n)]
-        fe = info.get("formation_error")
         for i in range(B):
             for j in range(n):
                 infos[i * n + j]["formation_error"] = fe[i, j]
+                infos[i * n + j]["slot_distance"] = float(dist[i, j])
         if done_env.any():
             final = info["final_obs"]
             for i in np.flatnonzero(done_env):
