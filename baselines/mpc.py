@@ -93,6 +93,10 @@ _ACCEPTED = np.array(sorted(ACCEPTED_STATUSES))
 #: Status recorded when OSQP raised during update/solve (e.g. invalid bounds).
 STATUS_EXCEPTION = -1
 STATUS_NAMES[STATUS_EXCEPTION] = "solver_exception"
+#: Status of a QP whose data (cost, bounds or model) holds NaN or an infinite cost: it is not
+#: handed to a solver (some report such problems as solved); the fallbacks act.
+STATUS_NON_FINITE = -2
+STATUS_NAMES[STATUS_NON_FINITE] = "non_finite_data"
 Solver = Literal["osqp", "daqp"]
 Discretisation = Literal["euler", "exact"]
 Shortcut = Literal["auto", "on", "off"]
@@ -466,6 +470,17 @@ class QPResult(NamedTuple):
             mine[rows] = theirs
 
 
+def _finite_data(qp: QP, rows: np.ndarray) -> np.ndarray:
+    """(len(rows),) bool: finite cost and model, bounds without NaN (infinite bounds are fine)."""
+    return (
+        np.isfinite(qp.P[rows]).all(axis=(1, 2))
+        & np.isfinite(qp.q[rows]).all(axis=1)
+        & ~np.isnan(qp.l[rows]).any(axis=1)
+        & ~np.isnan(qp.u[rows]).any(axis=1)
+        & np.isfinite(qp.Psi[rows]).all(axis=(1, 2))
+    )
+
+
 class QPBackend(ABC):
     """A QP solver for the Q QPs of one controller, built once as ``cls(A, Q, config)``."""
 
@@ -685,10 +700,14 @@ class BatchedMPC:
         rows = np.flatnonzero(act)
         qp, free = self._build_qp(p, rows)
         sol = QPResult.empty(self.Q, self.nvar)
-        if len(rows) and self._use_shortcut(len(rows)):
+        bad = ~_finite_data(qp, rows)
+        if bad.any():  # never handed to a solver: its own status, then the fallbacks
+            sol.status[rows[bad]] = STATUS_NON_FINITE
+            qp = replace(qp, rows=rows[~bad])
+        if len(qp.rows) and self._use_shortcut(len(qp.rows)):
             feas, res = self._shortcut(qp)
-            sol.put(rows[feas], res)
-            qp = replace(qp, rows=rows[~feas])
+            sol.put(qp.rows[feas], res)
+            qp = replace(qp, rows=qp.rows[~feas])
         if len(qp.rows):
             sol.put(qp.rows, self.backend.solve(qp))
         nz = self.nz

@@ -826,3 +826,33 @@ def test_the_predictors_recovery_keeps_the_formation_the_mpc_loses(tmp_path, mon
     assert ep["reference_smooth"]["failure_reason"] == "formation_lost"
     assert ep["smooth_recovery"]["failure_reason"] == ""
     assert ep["reference_predictor"]["failure_reason"] == ""
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda cell: "[1]",  # valid JSON, not an object
+        lambda cell: json.dumps({"key": cell["key"], "status": "ok"}),  # no episodes
+        lambda cell: json.dumps(  # a hand-edited metric: the digest no longer matches
+            {**cell, "episodes": [{**cell["episodes"][0], "leader_rmse": 999.0}]}
+        ),
+        lambda cell: json.dumps({k: v for k, v in cell.items() if k != "digest"}),
+        lambda cell: "\udcff",  # not UTF-8 once written with surrogateescape
+    ],
+)
+def test_damaged_cell_files_are_recomputed_and_said(tmp_path, damage):
+    kw = dict(suite="smoke", controllers=["classical"], scenarios=["train"], seeds=[5], seconds=1.0)
+    first = _quiet_bench(tmp_path, **kw)
+    (f,) = (tmp_path / "b" / "cells").glob("*.json")
+    cell = json.loads(f.read_text())
+    f.write_bytes(damage(cell).encode("utf-8", "surrogateescape"))
+    log = io.StringIO()
+    again = run_bench(out=tmp_path / "b", workers=1, plots=False, stream=log, **kw)
+    assert "recomputing 1 cell file(s) that failed their check" in log.getvalue()
+    assert f.name in log.getvalue() and "0 done before, 1 to run" in log.getvalue()
+    assert strip_timing(again["cells"][0]) == strip_timing(first["cells"][0])
+    assert json.loads(f.read_text())["episodes"][0]["leader_rmse"] != 999.0
+    # an intact file is used again, silently
+    log = io.StringIO()
+    run_bench(out=tmp_path / "b", workers=1, plots=False, stream=log, **kw)
+    assert "recomputing" not in log.getvalue() and "1 done before" in log.getvalue()

@@ -288,6 +288,24 @@ def test_solver_exception_is_handled(monkeypatch):
     assert np.all(np.isfinite(cmd))
 
 
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+@pytest.mark.parametrize("shortcut", ["on", "off"])
+def test_nan_qp_data_is_its_own_status_and_never_reaches_the_solver(solver, shortcut, monkeypatch):
+    """A NaN state gives NaN QP data: it was counted "solved" by DAQP; now "non_finite_data",
+    no solver call, and the fallback's finite command."""
+    mpc = LeaderMPC(MPCConfig(solver=solver, unconstrained_shortcut=shortcut))
+    calls = []
+    orig = mpc.backend.solve
+    monkeypatch.setattr(mpc.backend, "solve", lambda qp: calls.append(1) or orig(qp))
+    cmd = mpc(np.array([np.nan, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
+    assert mpc.diagnostics.status_counts == {"non_finite_data": 1}
+    assert mpc.diagnostics.fallback == ["safe_stop"]
+    assert not calls and np.all(np.isfinite(cmd))
+    ok = mpc(np.array([1.0, -1.0, 0.4]), np.zeros(3), np.array([2.0, 0.2]))
+    assert np.all(np.isfinite(ok))  # the next period solves as usual
+    assert mpc.diagnostics.status_counts["non_finite_data"] == 1
+
+
 @pytest.mark.parametrize(
     "kw,field",
     [

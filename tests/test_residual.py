@@ -270,6 +270,55 @@ def test_shared_followers_zero_residual_is_the_reference():
         np.testing.assert_array_equal(obs[:, :12], o_ref[:, 12:].reshape(4, 12))
 
 
+def test_slot_distance_is_the_distance_of_the_placed_poses():
+    from wmrf_env.formation import formation_to_pose, slot_distance
+
+    rng = np.random.default_rng(3)
+    slots = np.array([[1.0, np.pi / 2, 0.0], [2.0, -2.5, 0.3]])
+    err = rng.normal(0.0, 0.4, (50, 2, 3))
+    leader = rng.normal(0.0, 3.0, (50, 1, 3))
+    p = formation_to_pose(leader, slots + err, 0.1)[..., :2]
+    pd = formation_to_pose(leader, np.broadcast_to(slots, err.shape), 0.1)[..., :2]
+    np.testing.assert_allclose(
+        slot_distance(err, slots), np.linalg.norm(p - pd, axis=-1), rtol=0, atol=1e-12
+    )
+
+
+def test_shared_followers_tracking_reward_and_the_failure_floor():
+    """Oracle: reward = -dt (|p - p^d| / sigma) after t0, with the slot distance recomputed
+    from the engine's poses; a lost formation's last step adds the floor for the seconds
+    left; the infos hold that last step, not the next episode's first."""
+    pytest.importorskip("stable_baselines3")
+    from wmrf_env.formation import formation_to_pose
+    from wmrf_env.residual import ResidualConfig
+    from wmrf_env.sb3 import SharedFollowerVecEnv
+
+    res = ResidualConfig(reward="tracking", reward_after=0.05, reward_error_scale=0.02)
+    env = dict(preset="random", inner_dt=1e-2, episode_seconds=3.0, rho_limits=(0.05, 1.3))
+    shared = SharedFollowerVecEnv(1, residual_alpha=0.5, reference=res, **env)
+    shared.seed(7)
+    shared.reset()
+    eng, cfg = shared.venv.task.engine, shared.venv.config
+    push = np.array([[1.0, 1.0], [0.0, 0.0]], np.float32)  # follower 1 turns away
+    for k in range(300):
+        obs, r, dones, infos = shared.step(push)
+        t = (k + 1) * cfg.resolved_step_dt
+        effort = res.residual_effort_weight * np.sum((0.5 * push) ** 2, axis=1)
+        dist = np.array([i["slot_distance"] for i in infos])
+        if dones[0]:
+            break
+        pd = formation_to_pose(eng.leader[:, None, :3], eng.slots, eng.leader_d())
+        want = np.linalg.norm(eng.followers[0, :, :2] - pd[0, :, :2], axis=-1)
+        np.testing.assert_allclose(dist, want, rtol=0, atol=1e-9)
+        track = (dist / 0.02) if t >= 0.05 else 0.0
+        np.testing.assert_allclose(r, -cfg.resolved_step_dt * (track + effort), rtol=1e-5)
+    assert dones[0] and not infos[0]["TimeLimit.truncated"]  # lost, before the 3 s limit
+    assert max(dist) > 0.5  # the lost formation's last distances, not a fresh episode's
+    left = cfg.episode_seconds - t
+    expect = -cfg.resolved_step_dt * (dist / 0.02 + effort) - left * (cfg.max_tracking_error / 0.02)
+    np.testing.assert_allclose(r, expect, rtol=1e-5)
+
+
 def test_train_followers_smoke(tmp_path):
     pytest.importorskip("stable_baselines3")
     from training.config import load_config
@@ -429,3 +478,45 @@ def test_the_residual_is_clipped_to_its_range_on_every_path(leader_action):
     assert outs[0][2]["residual_clipped"].tolist() == [True]
     assert outs[1][2]["residual_clipped"].tolist() == [False]
     np.testing.assert_array_equal(outs[0][2]["residual"], [[1.0, -1.0]])
+
+
+def test_run_folders_are_never_overwritten_or_resumed_with_other_settings(tmp_path):
+    """A second run into a used out_dir is refused (unless force); --resume refuses other
+    settings, naming them, and leaves config.json as it was; damaged checkpoint files are
+    refused naming the file."""
+    pytest.importorskip("stable_baselines3")
+    from training.train import load_controller, train
+
+    quiet = dict(log=lambda *a: None)
+    train(_tiny(tmp_path, "ppo"), **quiet)
+    saved = (tmp_path / "config.json").read_bytes()
+    with pytest.raises(ValueError, match="already holds a training run; continue it with --resume"):
+        train(_tiny(tmp_path, "ppo"), **quiet)
+    for extra, key in ((["net_arch=[8]"], "net_arch"), (["num_envs=3"], "num_envs")):
+        with pytest.raises(ValueError, match=f"--resume with settings that differ.*{key}"):
+            train(_tiny(tmp_path, "ppo", extra), resume=True, **quiet)
+        assert (tmp_path / "config.json").read_bytes() == saved
+    with pytest.raises(ValueError, match="algo"):
+        train(_tiny(tmp_path, "sac"), resume=True, **quiet)
+    state = tmp_path / "checkpoint" / "state.json"
+    good = state.read_bytes()
+    for bad in (b"[1]", b"{not json", b'{"num_timesteps": "x", "history": [], "best": 1}'):
+        state.write_bytes(bad)
+        with pytest.raises(ValueError, match=f"checkpoint state {state}"):
+            train(_tiny(tmp_path, "ppo"), resume=True, **quiet)
+    state.write_bytes(good)
+    model = tmp_path / "final" / "model.zip"
+    model.write_bytes(model.read_bytes()[:200])  # half-written
+    with pytest.raises(ValueError, match=f"model file {model} is damaged"):
+        load_controller(tmp_path)
+    model.unlink()
+    with pytest.raises(ValueError, match="no model in"):
+        load_controller(tmp_path)
+    (tmp_path / "config.json").write_text("[1]")
+    with pytest.raises(ValueError, match="training config .*config.json is not a JSON object"):
+        load_controller(tmp_path)
+    (tmp_path / "config.json").write_bytes(saved)
+    s = train(_tiny(tmp_path, "ppo", ["total_steps=800"]), resume=True, **quiet)
+    assert s["num_timesteps"] >= 800 and s["total_steps"] == 800  # a longer run is allowed
+    assert (tmp_path / "config.json").read_bytes() == saved
+    train(_tiny(tmp_path, "ppo"), force=True, **quiet)  # --force starts over

@@ -9,7 +9,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from wmrf_env._validation import check_int, check_positive, from_mapping
+from wmrf_env._validation import (
+    check_int,
+    check_positive,
+    config_field,
+    from_mapping,
+    validate_seeds,
+)
 from wmrf_env.config import make_config
 from wmrf_env.envs import LeaderTrackingEnv
 from wmrf_env.residual import ResidualConfig
@@ -86,23 +92,23 @@ class TrainConfig:
         check_int("torch_threads", self.torch_threads, 1, 64)
         check_positive("learning_rate", self.learning_rate)
         check_positive("eval_seconds", self.eval_seconds)
-        if not self.val_seeds:
-            raise ValueError("val_seeds must not be empty")
-        object.__setattr__(self, "val_seeds", tuple(int(s) for s in self.val_seeds))
-        object.__setattr__(self, "net_arch", tuple(int(s) for s in self.net_arch))
-        if any(s < 1 for s in self.net_arch):
-            raise ValueError(f"net_arch sizes must be >= 1, got {self.net_arch!r}")
+        object.__setattr__(self, "val_seeds", validate_seeds(self.val_seeds, "val_seeds"))
+        arch = self.net_arch
+        if isinstance(arch, (str, bytes, Mapping)) or not hasattr(arch, "__iter__"):
+            raise ValueError(
+                f"net_arch must be a list of layer sizes (e.g. [64, 64]), got {arch!r}"
+            )
+        sizes = tuple(arch)
+        for i, n in enumerate(sizes):
+            check_int(f"net_arch[{i}]", n, 1, 65536)
+        object.__setattr__(self, "net_arch", tuple(int(n) for n in sizes))
+        for name in ("normalize_obs", "progress_bar"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         for name in ("env", "algo_kwargs"):
             if not isinstance(getattr(self, name), dict):
                 raise ValueError(f"{name} must be a mapping, got {getattr(self, name)!r}")
-        if isinstance(self.residual, Mapping):
-            object.__setattr__(
-                self, "residual", from_mapping(ResidualConfig, self.residual, where="residual")
-            )
-        elif not isinstance(self.residual, ResidualConfig):
-            raise TypeError(
-                f"residual must be a ResidualConfig or a mapping, got {self.residual!r}"
-            )
+        config_field(self, "residual", ResidualConfig, where="residual", optional=False)
         overlap = set(self.train_seeds()) & set(self.val_seeds)
         if overlap:
             raise ValueError(

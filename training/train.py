@@ -28,6 +28,7 @@ from training.stats_io import (
     save_obs_stats,
 )
 from wmrf_env._io import atomic_write_bytes as _atomic_bytes
+from wmrf_env._io import read_json_file
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
@@ -98,8 +99,22 @@ def _build_model(cfg: TrainConfig, venv, out: Path):
         tensorboard_log=str(out / "tb"),
         policy_kwargs=dict(net_arch=list(cfg.net_arch)),
     )
+    import inspect
+
+    known = set(inspect.signature(cls.__init__).parameters) - {"self", "policy", "env"}
+    unknown = sorted(set(cfg.algo_kwargs) - known)
+    if unknown:
+        raise ValueError(
+            f"algo_kwargs: unknown key(s) for {cls.__name__}: {', '.join(unknown)}; valid keys: "
+            f"{', '.join(sorted(known))}"
+        )
     kwargs.update(cfg.algo_kwargs)
-    return cls("MlpPolicy", venv, **kwargs)
+    try:
+        return cls("MlpPolicy", venv, **kwargs)
+    except (AssertionError, ValueError, TypeError) as exc:  # SB3 checks its arguments so
+        raise ValueError(
+            f"algo_kwargs {cfg.algo_kwargs!r} refused by {cls.__name__}: {exc}"
+        ) from None
 
 
 def validate(model, venv, cfg: TrainConfig) -> float:
@@ -114,8 +129,74 @@ def validate(model, venv, cfg: TrainConfig) -> float:
     return float(np.mean(res["rmse"]))
 
 
-def train(cfg: TrainConfig, *, resume: bool = False, log=print) -> dict[str, Any]:
-    """Train (or resume) a run; returns a summary dict (also in ``out_dir/summary.json``)."""
+#: settings that may differ on --resume: the run's length (to extend or end it; the summary
+#: records the target) and the progress bar; they change nothing the checkpoint holds
+RESUME_FREE = ("total_steps", "progress_bar")
+
+
+def _holds_run(out: Path) -> bool:
+    return any(
+        (out / p).exists()
+        for p in ("config.json", "checkpoint/state.json", "final/model.zip", "summary.json")
+    )
+
+
+def _read_state(path: Path) -> dict:
+    st = read_json_file(path, "checkpoint state")
+    ok = (
+        isinstance(st, dict)
+        and isinstance(st.get("num_timesteps"), int)
+        and isinstance(st.get("history"), list)
+        and isinstance(st.get("best"), (int, float))
+    )
+    if not ok:
+        raise ValueError(
+            f"checkpoint state {path} is damaged or foreign: expected an object with "
+            "num_timesteps (int), history (list) and best (number)"
+        )
+    return st
+
+
+def _check_resume(cfg: TrainConfig, out: Path) -> None:
+    """``--resume`` continues the run as it was configured: every setting must be equal."""
+    saved = read_json_file(out / "config.json", "training config")
+    if not isinstance(saved, dict):
+        raise ValueError(f"training config {out / 'config.json'} is not a JSON object")
+    now = json.loads(json.dumps(cfg.to_dict()))  # tuples as lists, as saved
+    keys = sorted(set(saved) | set(now))
+    diff = [k for k in keys if k not in RESUME_FREE and saved.get(k) != now.get(k)]
+    if diff:
+        shown = "; ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in diff[:6])
+        raise ValueError(
+            f"--resume with settings that differ from the run's {out / 'config.json'}: "
+            f"{', '.join(diff)} ({shown}); resume with the run's own settings, or start a "
+            "new out_dir"
+        )
+
+
+def load_model(cls, path: Path, **kw):
+    """``cls.load(path)`` (an SB3 zip), or ``ValueError`` naming a missing or damaged file.
+
+    SB3 zips hold pickled Python objects: load only models you trust.
+    """
+    if not path.is_file():
+        raise ValueError(f"model file {path} is missing")
+    try:
+        return cls.load(path, device="cpu", **kw)
+    except Exception as exc:  # a truncated or foreign zip fails in many ways inside SB3
+        raise ValueError(f"model file {path} is damaged or not an SB3 model ({exc!r})") from None
+
+
+def train(
+    cfg: TrainConfig, *, resume: bool = False, force: bool = False, log=print
+) -> dict[str, Any]:
+    """Train (or resume) a run; returns a summary dict (also in ``out_dir/summary.json``).
+
+    Without ``resume`` an ``out_dir`` that already holds a run is refused unless ``force``
+    (which overwrites it); with ``resume`` every setting must equal the run's
+    ``config.json`` (except :data:`RESUME_FREE`), which is never rewritten. Nothing is
+    written before the settings and the env were accepted.
+    """
     _require_sb3()
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -124,10 +205,16 @@ def train(cfg: TrainConfig, *, resume: bool = False, log=print) -> dict[str, Any
     out = Path(cfg.out_dir)
     ckpt = out / "checkpoint"
     state_file = ckpt / "state.json"
-    if resume and not state_file.is_file():
-        raise ValueError(f"--resume: no checkpoint in {ckpt} (missing {state_file.name})")
-    out.mkdir(parents=True, exist_ok=True)
-    _atomic_bytes(out / "config.json", json.dumps(cfg.to_dict(), indent=2).encode())
+    if resume:
+        if not state_file.is_file():
+            raise ValueError(f"--resume: no checkpoint in {ckpt} (missing {state_file.name})")
+        _check_resume(cfg, out)
+        st = _read_state(state_file)
+    elif not force and _holds_run(out):
+        raise ValueError(
+            f"out_dir {out} already holds a training run; continue it with --resume, "
+            "overwrite it with --force, or choose another out_dir"
+        )
     venv = make_train_env(cfg)
     history: list[dict] = []
     best = float("inf")
@@ -136,17 +223,18 @@ def train(cfg: TrainConfig, *, resume: bool = False, log=print) -> dict[str, Any
 
         algos: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
         cls = algos[cfg.algo]
-        st = json.loads(state_file.read_text())
         stats = find_obs_stats(ckpt)
         if hasattr(venv, "obs_rms") and stats is not None:
             apply_obs_stats(venv, stats)  # the running statistics where the checkpoint left them
-        model = cls.load(ckpt / "model.zip", env=venv, device="cpu")
+        model = load_model(cls, ckpt / "model.zip", env=venv)
         if (ckpt / "replay_buffer.pkl").is_file() and hasattr(model, "replay_buffer"):
             model.replay_buffer = pickle.loads((ckpt / "replay_buffer.pkl").read_bytes())
-        history, best = st.get("history", []), st.get("best", float("inf"))
+        history, best = st["history"], st["best"]
         log(f"resuming {out} at step {model.num_timesteps}")
     else:
         model = _build_model(cfg, venv, out)
+        out.mkdir(parents=True, exist_ok=True)  # written once everything above was accepted
+        _atomic_bytes(out / "config.json", json.dumps(cfg.to_dict(), indent=2).encode())
 
     off_policy = cfg.algo in ("sac", "td3")
 
@@ -199,6 +287,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, log=print) -> dict[str, Any
     history.append({"step": int(model.num_timesteps), "val_rmse": final_score})
     summary = {
         "num_timesteps": int(model.num_timesteps),
+        "total_steps": cfg.total_steps,
         "wall_time_s": wall,
         "steps_per_s": (remaining / wall) if remaining > 0 and wall > 0 else None,
         "best_val_rmse": best,
@@ -227,13 +316,16 @@ def load_controller(run_dir: str | Path, which: str = "final") -> Controller:
         raise ValueError(f"not a training run (no config.json): {run}")
     from wmrf_env._validation import from_mapping
 
-    cfg = from_mapping(TrainConfig, json.loads(cfg_path.read_text()), where="training config")
+    raw = read_json_file(cfg_path, "training config")
+    if not isinstance(raw, dict):
+        raise ValueError(f"training config {cfg_path} is not a JSON object")
+    cfg = from_mapping(TrainConfig, raw, where=f"training config {cfg_path}")
     folder = run / which
     if not (folder / "model.zip").is_file():
         raise ValueError(f"no model in {folder}")
     algos: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
     cls = algos[cfg.algo]
-    model = cls.load(folder / "model.zip", device="cpu")
+    model = load_model(cls, folder / "model.zip")
     stats = find_obs_stats(folder)
     return Controller(
         f"{cfg.mode}:{run.name}",

@@ -69,3 +69,13 @@ def jsonable(x: Any) -> Any:
 def write_json(path: str | os.PathLike, data: Any, indent: int | None = 2) -> None:
     """``jsonable(data)`` as JSON, written atomically."""
     atomic_write_text(path, json.dumps(jsonable(data), indent=indent))
+
+
+def read_json_file(path: Path, what: str) -> Any:
+    """A JSON file's content, or ``ValueError`` naming the file and what is wrong."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{what} {path} is missing") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{what} {path} is not valid JSON ({exc})") from None

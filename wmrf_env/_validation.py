@@ -67,6 +67,39 @@ def check_int(name: str, value: Any, lo: int, hi: int | None = None) -> int:
     return v
 
 
+def check_pair(
+    name: str,
+    value: Any,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    *,
+    ordered: str = "<=",
+) -> tuple[float, float]:
+    """Two finite reals in ``[lo, hi]``; ``ordered`` ``"<="``, ``"<"`` or ``""`` (any order).
+
+    A string, a mapping, a scalar or a sequence of another length is a ``ValueError`` that
+    names ``name``, the value and what is allowed.
+    """
+    what = "a (low, high) pair" if ordered else "a pair"
+    if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__iter__"):
+        raise ValueError(f"{name} must be {what} of numbers, got {value!r}")
+    items = list(value)
+    if len(items) != 2:
+        raise ValueError(f"{name} must be {what} of numbers, got {len(items)} entries: {value!r}")
+    out = []
+    for i, x in enumerate(items):
+        if isinstance(x, bool):
+            raise ValueError(f"{name}[{i}] must be a real number, got {x!r}")
+        v = check_finite(f"{name}[{i}]", x)
+        if not lo <= v <= hi:
+            raise ValueError(f"{name}[{i}] must be in [{lo}, {hi}], got {x!r}")
+        out.append(v)
+    a, b = out
+    if (ordered == "<=" and a > b) or (ordered == "<" and a >= b):
+        raise ValueError(f"{name} must satisfy low {ordered} high, got {value!r}")
+    return a, b
+
+
 def as_vector(name: str, value: Any, size: int) -> np.ndarray:
     """A finite float vector of exactly ``size`` entries (a scalar is not broadcast)."""
     arr = np.asarray(value, dtype=float)

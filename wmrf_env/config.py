@@ -11,9 +11,9 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from wmrf_env._validation import (
-    check_finite,
     check_int,
     check_nonnegative,
+    check_pair,
     check_positive,
     check_range,
     from_mapping,
@@ -24,6 +24,9 @@ from wmrf_env.params import RobotParams
 from wmrf_env.robots import ROBOT_MODELS, RobotModel, RobotSettings, make_robot
 from wmrf_env.robots.atsmc import ATSMCConfig
 from wmrf_env.trajectories import Circle, FigureEight, Line, RandomSmooth, Trajectory
+
+#: N, the largest actuator limit ``u_max`` accepted (the paper's robots: 64 N)
+U_MAX_LIMIT = 1e4
 
 # The paper's Section 4 initial state. The leader starts at the reference's start plus
 # PAPER_LEADER_OFFSET (its initial error [1, -1, pi/7]); follower i starts at its slot plus
@@ -70,7 +73,13 @@ def formation_slots(kind, n: int, spacing: float = 1.0) -> np.ndarray:
     * ``column``: one behind another.
     """
     if not isinstance(kind, str):
-        arr = np.asarray(kind, dtype=float)
+        try:
+            arr = np.asarray(kind, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"formation must be one of {FORMATIONS} or a finite ({n}, 3) list of "
+                f"[rho, psi, beta], got {kind!r}"
+            ) from None
         if arr.shape != (n, 3) or not np.all(np.isfinite(arr)):
             raise ValueError(
                 f"formation must be one of {FORMATIONS} or a finite ({n}, 3) list of "
@@ -171,7 +180,7 @@ class FormationConfig:
     def __post_init__(self) -> None:
         check_int("n_followers", self.n_followers, 0, 64)
         formation_slots(self.formation, self.n_followers, self.formation_spacing)
-        check_positive("formation_spacing", self.formation_spacing)
+        check_range("formation_spacing", self.formation_spacing, 0.0, 100.0, lo_open=True)
         if not isinstance(self.trajectory, (str, Trajectory)) or (
             isinstance(self.trajectory, str) and self.trajectory not in TRAJECTORIES
         ):
@@ -232,23 +241,23 @@ class FormationConfig:
                 f"got episode_seconds={self.episode_seconds!r}"
             )
         for name in ("v_range", "w_range"):
-            lo, hi = (float(x) for x in getattr(self, name))
-            check_finite(f"{name}[0]", lo)
-            check_range(f"{name}[1]", hi, lo, 1e6, lo_open=True)
-            object.__setattr__(self, name, (lo, hi))
-        um = tuple(float(x) for x in self.u_max)
-        if len(um) != 2 or not all(np.isfinite(um)) or min(um) <= 0:
-            raise ValueError(f"u_max must be two finite values > 0, got {self.u_max!r}")
+            object.__setattr__(
+                self, name, check_pair(name, getattr(self, name), -1e3, 1e3, ordered="<")
+            )
+        um = check_pair("u_max", self.u_max, 0.0, U_MAX_LIMIT, ordered="")
+        if min(um) <= 0:
+            raise ValueError(
+                f"u_max must be two values in (0, {U_MAX_LIMIT}] N, got {self.u_max!r}"
+            )
         object.__setattr__(self, "u_max", um)
         check_range("param_randomization", self.param_randomization, 0.0, 0.9)
-        check_nonnegative("initial_noise", self.initial_noise)
-        check_nonnegative("obs_noise", self.obs_noise)
-        check_positive("max_tracking_error", self.max_tracking_error)
-        lo, hi = (float(x) for x in self.rho_limits)
-        check_nonnegative("rho_limits[0]", lo)
-        check_range("rho_limits[1]", hi, lo, 1e6, lo_open=True)
-        check_nonnegative("reward_theta_weight", self.reward_theta_weight)
-        check_nonnegative("reward_effort_weight", self.reward_effort_weight)
+        check_range("initial_noise", self.initial_noise, 0.0, 10.0)
+        check_range("obs_noise", self.obs_noise, 0.0, 100.0)
+        check_range("max_tracking_error", self.max_tracking_error, 0.0, 1e3, lo_open=True)
+        rl = check_pair("rho_limits", self.rho_limits, 0.0, 1e6, ordered="<")
+        object.__setattr__(self, "rho_limits", rl)
+        check_range("reward_theta_weight", self.reward_theta_weight, 0.0, 1e6)
+        check_range("reward_effort_weight", self.reward_effort_weight, 0.0, 1e6)
         check_nonnegative("lookahead", self.lookahead)
         if not isinstance(self.plant, RobotParams):
             raise ValueError(f"plant must be a RobotParams, got {type(self.plant).__name__}")

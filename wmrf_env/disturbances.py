@@ -15,7 +15,13 @@ from dataclasses import dataclass, fields, is_dataclass
 
 import numpy as np
 
-from wmrf_env._validation import check_finite, check_int, check_nonnegative, check_positive
+from wmrf_env._validation import (
+    check_finite,
+    check_int,
+    check_nonnegative,
+    check_pair,
+    check_positive,
+)
 
 
 def _time_column(t, ndim_extra: int) -> np.ndarray:
@@ -195,16 +201,9 @@ def split_disturbance(dist: Disturbance) -> tuple[Disturbance | None, Disturbanc
     return pack(tt), pack(vt)
 
 
-def _pair(name: str, value) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a (low, high) pair, got {value!r}") from None
-    check_finite(f"{name}[0]", lo)
-    check_finite(f"{name}[1]", hi)
-    if lo > hi:
-        raise ValueError(f"{name} must satisfy low <= high, got {value!r}")
-    return lo, hi
+#: N, the largest disturbance force (and range bound) accepted
+FORCE_LIMIT = 1e4
+_LIMITS = {"sin_freq": 1e3, "bump_width": 1e4, "bump_time": 1e6, "viscous": 1e4}
 
 
 @dataclass(frozen=True)
@@ -213,7 +212,8 @@ class DisturbanceRanges:
 
     The draw is ``constant + sinusoids + Gaussian bumps + Coulomb/viscous friction``, per
     channel (channel 0: ``f_v`` in N; channel 1: ``f_w/R`` in N). Set a range to ``(0, 0)`` to
-    switch a term off.
+    switch a term off. The Coulomb and viscous coefficients are >= 0 (friction dissipates);
+    forces lie within ``+/-FORCE_LIMIT`` N.
     """
 
     constant: tuple[float, float] = (0.0, 0.5)  # N
@@ -232,7 +232,12 @@ class DisturbanceRanges:
         for f in fields(self):
             if f.name in ("n_sin", "v_eps", "n_bumps"):
                 continue
-            object.__setattr__(self, f.name, _pair(f.name, getattr(self, f.name)))
+            # friction dissipates (a negative one would inject energy); forces stay within
+            # what a wheel can meet (|F| <= FORCE_LIMIT N)
+            lo = 0.0 if f.name in ("coulomb", "viscous", "sin_freq", "bump_width") else None
+            lo = -FORCE_LIMIT if lo is None else lo
+            pair = check_pair(f.name, getattr(self, f.name), lo, _LIMITS.get(f.name, FORCE_LIMIT))
+            object.__setattr__(self, f.name, pair)
         check_int("n_sin", self.n_sin, 0, 16)
         lo, hi = self.n_bumps
         check_int("n_bumps[0]", lo, 0, 16)

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pettingzoo.utils import conversions
-
-from wmrf_env.envs.formation_env import FormationParallelEnv, v0_defaults
+from wmrf_env.envs.formation_env import FormationParallelEnv, aec_env, v0_defaults
 
 __all__ = ["env", "parallel_env", "raw_env"]
 
@@ -21,8 +19,8 @@ def parallel_env(**kwargs: Any) -> FormationParallelEnv:
 
 
 def raw_env(**kwargs: Any):
-    return conversions.parallel_to_aec_wrapper(parallel_env(**kwargs))
+    return aec_env(parallel_env(**kwargs), ordered=False)
 
 
 def env(**kwargs: Any):
-    return conversions.parallel_to_aec(parallel_env(**kwargs))
+    return aec_env(parallel_env(**kwargs))

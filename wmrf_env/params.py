@@ -8,7 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
-from wmrf_env._validation import check_positive
+from wmrf_env._validation import check_range
 
 
 class PlantParams(Protocol):
@@ -40,11 +40,14 @@ class RobotParams:
     d: float = 0.1  # m, rear-axle centre to centroid
 
     def __post_init__(self) -> None:
-        for name in ("m", "J", "r", "R"):
-            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
-        d = float(self.d)
-        if not np.isfinite(d) or d < 0.0:
-            raise ValueError(f"d must be finite and >= 0, got {self.d!r}")
+        for name, lo, hi in (
+            ("m", 1e-2, 1e4),
+            ("J", 1e-4, 1e4),
+            ("r", 1e-3, 10.0),
+            ("R", 1e-3, 10.0),
+        ):
+            object.__setattr__(self, name, check_range(name, getattr(self, name), lo, hi))
+        d = check_range("d", self.d, 0.0, 10.0)
         object.__setattr__(self, "d", d)
         if self.J <= self.m * self.d**2:
             raise ValueError(

@@ -134,11 +134,20 @@ class FormationVectorEnv(VectorEnv):
     # -- API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         if seed is not None:
+            if isinstance(seed, (bool, np.bool_)) or not (
+                isinstance(seed, (int, np.integer)) or hasattr(seed, "__iter__")
+            ):
+                raise TypeError(f"seed must be None, an int or {self.num_envs} ints, got {seed!r}")
             seeds = (
                 [int(seed) + i for i in range(self.num_envs)]
                 if isinstance(seed, (int, np.integer))
                 else list(seed)
             )
+            bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, (int, np.integer))]
+            if bad:
+                raise TypeError(f"seed must be None, an int or {self.num_envs} ints, got {seed!r}")
+            if any(s < 0 for s in seeds):
+                raise ValueError(f"seeds must be >= 0, got {seed!r}")
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed must be an int or {self.num_envs} ints, got {len(seeds)}")
             self._rngs = [seeding.np_random(s)[0] for s in seeds]

@@ -13,6 +13,7 @@ Output folder (``results/bench/<suite id>`` by default):
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
 import sys
@@ -122,6 +123,57 @@ def plan(
     return suite, specs, cells
 
 
+def default_out(suite_id: str, seeds=None, seconds=None) -> Path:
+    """The default output folder: ``results/bench/<suite>``.
+
+    A run with other seeds or seconds (not citable) gets its own
+    ``results/bench/<suite>_custom_<hash of seeds and seconds>``, never the suite's.
+    """
+    base = Path("results") / "bench"
+    if seeds is None and seconds is None:
+        return base / suite_id
+    tag = json.dumps(
+        {"seeds": None if seeds is None else [int(s) for s in seeds], "seconds": seconds}
+    )
+    return base / f"{suite_id}_custom_{hashlib.sha256(tag.encode()).hexdigest()[:8]}"
+
+
+def _writable(folder: Path) -> None:
+    """Create ``folder`` and check that files can be written there, before any cell runs."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".wmrf-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(
+            f"--out {folder.parent}: cannot write cell files in {folder} ({exc.strerror or exc})"
+        ) from None
+
+
+def cell_digest(cell: dict) -> str:
+    """sha256 of a cell's content (every entry but ``digest``), as written in its file."""
+    body = {k: v for k, v in cell.items() if k != "digest"}
+    return hashlib.sha256(json.dumps(body, indent=1, sort_keys=True).encode()).hexdigest()
+
+
+def _intact(cell) -> bool:
+    """A cell file's content is a cell this bench wrote: its schema and its digest."""
+    if not isinstance(cell, dict) or not isinstance(cell.get("digest"), str):
+        return False
+    eps = cell.get("episodes")
+    if not (
+        isinstance(cell.get("key"), str)
+        and cell.get("status") in ("ok", "error")
+        and isinstance(eps, list)
+        and all(isinstance(e, dict) for e in eps)
+        and isinstance(cell.get("seeds"), list)
+        and (cell["status"] != "ok" or len(eps) == len(cell["seeds"]))
+    ):
+        return False
+    return cell_digest(cell) == cell["digest"]
+
+
 def run_bench(
     suite: str = DEFAULT_SUITE,
     controllers=None,
@@ -137,28 +189,35 @@ def run_bench(
     command: str = "",
     stream=None,
 ) -> dict:
-    """Run (or resume) a bench; returns the ``results.json`` content."""
+    """Run (or resume) a bench; returns the ``results.json`` content plus ``out`` (its folder).
+
+    ``out`` defaults to :func:`default_out`; an unusable one fails before any cell runs.
+    """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
         raise ValueError(f"workers must be >= 1, got {workers!r}")
     suite_obj, specs, cells = plan(suite, controllers, scenarios, seeds, seconds)
     t_start = time.perf_counter()
-    out = Path(out or Path("results") / "bench" / suite_obj.id)
+    out = Path(out or default_out(suite_obj.id, seeds, seconds))
     cell_dir = out / "cells"
-    cell_dir.mkdir(parents=True, exist_ok=True)
+    _writable(cell_dir)
     finished: dict[str, dict] = {}
     by_key = {c.key: c for c in cells}
     todo: list[Cell] = []
+    damaged: list[str] = []
     for c in cells:
         f = cell_dir / c.file_name
         prev = None
         if f.is_file():
             try:
                 prev = json.loads(f.read_text())
-            except ValueError:
-                prev = None  # a foreign or damaged file: recompute
-        if prev and prev.get("key") == c.key and prev.get("status") == "ok":
+            except (ValueError, UnicodeDecodeError):
+                prev = None
+            if not _intact(prev):  # damaged, hand-edited or foreign: recomputed
+                damaged.append(f.name)
+                prev = None
+        if prev and prev["key"] == c.key and prev["status"] == "ok":
             finished[c.key] = prev
         else:
             todo.append(c)
@@ -169,9 +228,15 @@ def run_bench(
             f"wmrf bench {suite_obj.id}: {len(cells)} cells ({len(cells) - len(todo)} done "
             f"before, {len(todo)} to run) on {backend} with {nw} worker(s) -> {out}\n"
         )
+    if damaged:  # said whether or not progress is shown: a cell file was not used
+        stream.write(
+            f"wmrf bench: recomputing {len(damaged)} cell file(s) that failed their check "
+            f"(not a cell, or its content differs from its digest): {', '.join(damaged)}\n"
+        )
     bar = Progress(len(cells), len(cells) - len(todo), stream) if progress else None
 
     def on_result(res: dict) -> None:
+        res = {**res, "digest": cell_digest(res)}
         atomic_write(
             cell_dir / by_key[res["key"]].file_name,
             json.dumps(res, indent=1, sort_keys=True),
@@ -228,7 +293,7 @@ def run_bench(
             atomic_write(out / "summary.png", png)
         elif progress:
             stream.write("no summary.png: matplotlib is missing (pip install 'wmrf-env[plot]')\n")
-    return result
+    return {**result, "out": str(out)}
 
 
 def _version() -> str:

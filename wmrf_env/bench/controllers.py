@@ -363,6 +363,10 @@ def resolve_controller(text: str) -> ControllerSpec:
         cfg = json.loads(cfg_path.read_text())
     except (OSError, ValueError) as e:
         raise ValueError(f"controller {text!r}: unreadable {cfg_path}: {e}") from None
+    if not isinstance(cfg, dict):
+        raise ValueError(
+            f"controller {text!r}: {cfg_path} is not a training config (a JSON object)"
+        )
     import zipfile
 
     if not zipfile.is_zipfile(model):
@@ -600,6 +604,7 @@ class FollowerModelAgent(ReferenceAgent):
             lateral_integral=res.lateral_integral,
             lateral_window=res.lateral_window,
             predictor=res.predictor,
+            recovery=res.recovery,
         )
         super().__init__(cfg, ref, batch)
         self.pure = ctrl.mode == "pure"

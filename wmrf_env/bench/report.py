@@ -485,7 +485,10 @@ def plot(result: dict) -> bytes | None:
 
 
 def strip_timing(cell: dict) -> dict:
-    """A cell without its machine-dependent fields (QP times, wall time), for comparisons."""
-    out = {k: v for k, v in cell.items() if k != "wall_s"}
+    """A cell without its machine-dependent fields (QP times, wall time), for comparisons.
+
+    Its ``digest`` (of the whole file, timings included) goes too.
+    """
+    out = {k: v for k, v in cell.items() if k not in ("wall_s", "digest")}
     out["episodes"] = [{k: v for k, v in e.items() if k not in TIMING} for e in cell["episodes"]]
     return out

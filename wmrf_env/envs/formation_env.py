@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -11,6 +12,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
+from pettingzoo.utils import conversions
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from wmrf_env.config import FormationConfig, make_config
 from wmrf_env.envs.core import (
@@ -345,6 +348,11 @@ class FormationParallelEnv(_GlobalState, ParallelEnv):
         """PettingZoo step."""
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
+        if not isinstance(actions, Mapping):
+            raise TypeError(
+                f"actions must be a dict {{agent: action}} for {self.agents}, "
+                f"got {type(actions).__name__}"
+            )
         missing = [a for a in self.agents if a not in actions]
         extra = [a for a in actions if a not in self.agents]
         if missing or extra:
@@ -371,6 +379,28 @@ class FormationParallelEnv(_GlobalState, ParallelEnv):
 
     def close(self) -> None:
         self._renderer.close()
+
+
+class FormationAECEnv(conversions.parallel_to_aec_wrapper):
+    """The AEC view of :class:`FormationParallelEnv`: each action is checked when submitted.
+
+    PettingZoo's conversion only collects the agents' actions and steps the parallel env at
+    the last agent, so a bad action of the first agent would surface later and leave the env
+    unable to step; here it is refused at once (``ValueError`` naming the agent) and the env
+    stays usable (the agent may submit again).
+    """
+
+    def step(self, action):
+        agent = self.agent_selection
+        if not (self.terminations[agent] or self.truncations[agent]):
+            check_action(agent, action, (2,))
+        super().step(action)
+
+
+def aec_env(parallel: FormationParallelEnv, ordered: bool = True):
+    """``parallel`` as an AEC env (with PettingZoo's order-enforcing wrapper if ``ordered``)."""
+    raw = FormationAECEnv(parallel)
+    return OrderEnforcingWrapper(raw) if ordered else raw
 
 
 GYM_VERSION_HISTORY = """
