@@ -97,12 +97,25 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         from training.train import train
 
-        summary = train(cfg, resume=args.resume)
+        summary = train(cfg, resume=args.resume, force=args.force)
     except (ValueError, ImportError) as exc:
         print(f"wmrf train: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from training.sweep import sweep_cli
+
+    if args.workers is not None and args.workers < 1:
+        print(f"wmrf sweep: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return 2
+    try:
+        return sweep_cli(args)
+    except (ValueError, RuntimeError, ImportError) as exc:
+        print(f"wmrf sweep: {exc}", file=sys.stderr)
+        return 2
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -115,10 +128,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 2
 
 
-def _split(text: str | None) -> list[str] | None:
-    if not text:
+def _split(text: str | None, flag: str = "") -> list[str] | None:
+    """A comma-separated selection; None when not given; an empty one is refused."""
+    if text is None:
         return None
-    return [x.strip() for x in text.split(",") if x.strip()]
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    if not items:
+        raise ValueError(f"{flag} selects nothing (got {text!r}); leave it out to select all")
+    return items
 
 
 def _bench_list() -> str:
@@ -155,8 +172,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     try:
         result = run_bench(
             args.suite,
-            _split(args.controllers),
-            _split(args.scenarios),
+            _split(args.controllers, "--controllers"),
+            _split(args.scenarios, "--scenarios"),
             seeds,
             args.seconds,
             args.out,
@@ -173,15 +190,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(summary_screen(result))
     for w in result["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
-    out = args.out or f"results/bench/{result['suite']}"
-    print(f"\n{len(result['cells'])} cells in {result['run_wall_s']:.0f} s -> {out}/summary.md")
+    n, wall = len(result["cells"]), result["run_wall_s"]
+    print(f"\n{n} cells in {wall:.0f} s -> {result['out']}/summary.md")
     return 0
 
 
 HELP = {
+    "backend": "local: a process pool on this machine; ray: Ray tasks (a local instance, or the "
+    "cluster at --address)",
     "variants": "comma-separated sensitivity variants (default: all); 'paper' always runs",
     "set": "override a config field (JSON value; dotted keys for nested fields)",
-    "resume": "continue from out_dir/checkpoint (losing at most one interval)",
+    "resume": "continue from out_dir/checkpoint (losing at most one interval); every setting "
+    "must equal the run's config.json",
 }
 
 
@@ -201,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--config", default=None, help="JSON training config (training.config)")
     pt.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=HELP["set"])
     pt.add_argument("--resume", action="store_true", help=HELP["resume"])
+    pt.add_argument(
+        "--force", action="store_true", help="overwrite an out_dir that already holds a run"
+    )
     pt.set_defaults(func=cmd_train)
     pe = sub.add_parser("eval", help="evaluate trained runs against the reference")
     pe.add_argument(
@@ -251,12 +274,36 @@ def build_parser() -> argparse.ArgumentParser:
         "--seconds", type=float, default=None, help="override the episode length (not citable)"
     )
     pb.add_argument("--out", default=None, help="output folder (default results/bench/<suite>)")
-    pb.add_argument("--backend", default="local", choices=("local", "ray"))
+    pb.add_argument("--backend", default="local", choices=("local", "ray"), help=HELP["backend"])
     pb.add_argument("--address", default=None, help="Ray cluster address (default: a local one)")
     pb.add_argument("--workers", type=int, default=None, help="parallel cells (default: all cores)")
     pb.add_argument("--no-plots", action="store_true", help="skip summary.png")
     pb.add_argument("--list", action="store_true", help="list suites, scenarios, controllers")
     pb.set_defaults(func=cmd_bench, argv=None)
+    ps = sub.add_parser(
+        "sweep",
+        help="train recipes x seeds x --grid values, one wmrf train run each (local pool or Ray)",
+        description="Train a grid of runs: every recipe x every --grid combination x every "
+        "seed, each in its own folder under --out. Finished runs are skipped, interrupted ones "
+        "resumed; a per-run table is written to OUT/sweep.md and printed.",
+    )
+    ps.add_argument("--recipes", required=True, help="comma-separated JSON training configs")
+    ps.add_argument(
+        "--seeds", default="0:3", help="training seeds, a:b (half-open, a..b-1) or a,b,c"
+    )
+    ps.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=HELP["set"])
+    ps.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="sweep a config field over JSON values (one run per combination)",
+    )
+    ps.add_argument("--out", default="results/sweep", help="folder of the runs' folders")
+    ps.add_argument("--backend", default="local", choices=("local", "ray"), help=HELP["backend"])
+    ps.add_argument("--address", default=None, help="Ray cluster address (default: a local one)")
+    ps.add_argument("--workers", type=int, default=None, help="runs at a time (default: all cores)")
+    ps.set_defaults(func=cmd_sweep)
     return p
 
 

@@ -1,60 +1,26 @@
-"""Where cells run: in this process, a local process pool (default), or Ray.
+"""Where bench cells run: in this process, a local process pool (default), or Ray.
 
 Every backend calls :func:`~wmrf_env.bench.runner.run_cell` on each cell and hands each
 result to ``on_result`` in the driver as soon as it arrives (the driver writes it to disk).
 A cell's result depends only on the cell, so all backends give the same numbers (QP solve
-times, being wall-clock measurements, excepted).
+times, being wall-clock measurements, excepted). The pool and Ray code is
+:mod:`wmrf_env._jobs`, shared with ``wmrf sweep``.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
-from typing import Literal, get_args
 
+from wmrf_env import _jobs
+from wmrf_env._jobs import BACKENDS, Backend
 from wmrf_env.bench.runner import Cell, failed_cell, run_cell
 
-Backend = Literal["local", "ray"]
-BACKENDS: tuple[str, ...] = get_args(Backend)
-_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _one_thread_env() -> dict[str, str]:
-    """Each worker runs one cell at a time on one core: one BLAS thread per worker."""
-    return {k: os.environ.get(k, "1") for k in _THREADS}
+__all__ = ["BACKENDS", "Backend", "run_local", "run_ray"]
 
 
 def run_local(cells: Sequence[Cell], workers: int, on_result: Callable[[dict], None]) -> None:
     """A process pool of ``workers`` (spawned, one BLAS thread each); 1: in this process."""
-    if workers <= 1 or len(cells) <= 1:
-        for c in cells:
-            on_result(run_cell(c))
-        return
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    saved = {k: os.environ.get(k) for k in _THREADS}
-    os.environ.update(_one_thread_env())  # inherited by the spawned workers
-    try:
-        with ProcessPoolExecutor(
-            max_workers=min(workers, len(cells)), mp_context=mp.get_context("spawn")
-        ) as pool:
-            futs = {pool.submit(run_cell, c): c for c in cells}
-            pending = set(futs)
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    try:
-                        res = f.result()
-                    except Exception as e:  # noqa: BLE001 - e.g. a worker killed by the OS
-                        res = failed_cell(futs[f], f"{type(e).__name__}: {e}")
-                    on_result(res)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    _jobs.run_local(cells, workers, on_result, run_cell, failed_cell)
 
 
 def run_ray(
@@ -68,40 +34,4 @@ def run_ray(
     A local instance is started with ``workers`` CPUs and shut down at the end; a cluster
     is left running. Every node needs this package installed (and model files reachable).
     """
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError(
-            "--backend ray needs Ray: pip install 'wmrf-env[ray]' (or pip install ray)"
-        ) from None
-    started = not ray.is_initialized()
-    if started:
-        kw: dict = dict(
-            include_dashboard=False,
-            log_to_driver=False,
-            runtime_env={"env_vars": _one_thread_env()},
-        )
-        if address:
-            kw["address"] = address
-        elif workers:
-            kw["num_cpus"] = int(workers)
-        try:
-            ray.init(**kw)
-        except Exception as e:  # noqa: BLE001 - ConnectionError, TimeoutError, RuntimeError...
-            where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
-            raise RuntimeError(f"could not start or reach {where}: {type(e).__name__}: {e}") from e
-    try:
-        task = ray.remote(num_cpus=1, max_retries=0)(run_cell)
-        futs = {task.remote(c): c for c in cells}
-        while futs:
-            done, _ = ray.wait(list(futs), num_returns=1)
-            for f in done:
-                c = futs.pop(f)
-                try:
-                    res = ray.get(f)
-                except Exception as e:  # noqa: BLE001 - a lost worker or node
-                    res = failed_cell(c, f"{type(e).__name__}: {e}")
-                on_result(res)
-    finally:
-        if started:
-            ray.shutdown()
+    _jobs.run_ray(cells, workers, on_result, address, run_cell, failed_cell)
