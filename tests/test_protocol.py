@@ -153,3 +153,14 @@ def test_paired_iqm_difference_resamples_the_seeds_jointly():
     out = compare(rows, {"g": ("base", ["run"])})["g"]["scenarios"]["s"]
     assert out["base"]["lost"] == 1 and out["run"]["lost"] == 1
     assert out["run"]["vs_base"]["diff"] == pytest.approx(-0.1)
+
+
+def test_linear_learning_rate_schedule():
+    from training.config import load_config
+    from training.train import learning_rate
+
+    assert learning_rate(load_config(None, [])) == 3e-4
+    lr = learning_rate(load_config(None, ['learning_rate_schedule="linear"', "learning_rate=0.01"]))
+    assert lr(1.0) == 0.01 and lr(0.25) == pytest.approx(0.0025) and lr(0.0) == 0.0
+    with pytest.raises(ValueError, match="learning_rate_schedule must be one of"):
+        load_config(None, ['learning_rate_schedule="cosine"'])

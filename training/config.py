@@ -23,6 +23,8 @@ from wmrf_env.residual import ResidualConfig
 Algo = Literal["ppo", "sac", "td3"]
 Mode = Literal["residual", "pure"]
 AgentRole = Literal["leader", "followers"]
+Schedule = Literal["constant", "linear"]
+SCHEDULES: tuple[str, ...] = get_args(Schedule)
 ALGOS: tuple[str, ...] = get_args(Algo)
 MODES: tuple[str, ...] = get_args(Mode)
 AGENTS: tuple[str, ...] = get_args(AgentRole)
@@ -65,6 +67,9 @@ class TrainConfig:
     """Episode length of the validation episodes (s)."""
     learning_rate: float = 3e-4
     """Optimizer learning rate."""
+    learning_rate_schedule: Schedule = "constant"
+    """"constant", or "linear": decays from learning_rate to 0 over total_steps (SB3's
+    progress_remaining; a resumed run continues the same schedule)."""
     net_arch: tuple = (64, 64)
     """Hidden layers of policy and value networks."""
     algo_kwargs: dict = field(default_factory=dict)
@@ -91,6 +96,11 @@ class TrainConfig:
         check_int("eval_every", self.eval_every, 1)
         check_int("torch_threads", self.torch_threads, 1, 64)
         check_positive("learning_rate", self.learning_rate)
+        if self.learning_rate_schedule not in SCHEDULES:
+            raise ValueError(
+                f"learning_rate_schedule must be one of {SCHEDULES}, "
+                f"got {self.learning_rate_schedule!r}"
+            )
         check_positive("eval_seconds", self.eval_seconds)
         object.__setattr__(self, "val_seeds", validate_seeds(self.val_seeds, "val_seeds"))
         arch = self.net_arch

@@ -86,13 +86,21 @@ def make_train_env(cfg: TrainConfig):
     return venv
 
 
+def learning_rate(cfg: TrainConfig):
+    """SB3's learning rate: a float, or the schedule of ``learning_rate_schedule``."""
+    if cfg.learning_rate_schedule == "linear":
+        lr = cfg.learning_rate
+        return lambda progress_remaining: lr * progress_remaining
+    return cfg.learning_rate
+
+
 def _build_model(cfg: TrainConfig, venv, out: Path):
     from stable_baselines3 import PPO, SAC, TD3
 
     algos: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
     cls = algos[cfg.algo]
     kwargs: dict[str, Any] = dict(
-        learning_rate=cfg.learning_rate,
+        learning_rate=learning_rate(cfg),
         seed=cfg.seed,
         verbose=0,
         device="cpu",
