@@ -10,8 +10,11 @@ each scenario) and writes, for each group (a base controller and the runs traine
   percentile-bootstrap CI that resamples the seeds jointly (each replicate draws seed indices
   once and applies them to both controllers), also relative to the base's IQM;
 * ``episodes.csv``: the bench's per-seed rows of these controllers (the numbers behind it);
-* ``learning_curves.png`` when ``--runs-dir`` holds the runs' folders: validation RMSE vs
-  steps, with each base's zero-residual validation score.
+* ``learning_curves.png`` when ``--runs-dir`` holds the runs' folders (named as the runs):
+  validation RMSE vs steps, with each base's zero-residual validation score (``--base-val``).
+
+``--rename BENCH_LABEL=NAME`` names a bench controller (a ``label=path`` label) in the
+outputs; groups then use the new names.
 """
 
 from __future__ import annotations
@@ -27,6 +30,20 @@ import numpy as np
 
 from wmrf_env._io import atomic_write_text
 from wmrf_env.stats import iqm
+
+#: the per-seed columns kept in the report's episodes.csv (the bench's has every metric)
+EPISODE_COLUMNS = (
+    "suite",
+    "scenario",
+    "controller",
+    "seed",
+    "status",
+    "failed",
+    "formation_rmse",
+    "formation_max",
+    "leader_rmse",
+    "min_distance",
+)
 
 
 def paired_iqm_difference(
@@ -139,9 +156,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--base-val", action="append", default=[], help="LABEL=RMSE_M: a base's validation score"
     )
+    p.add_argument(
+        "--rename", action="append", default=[], help="BENCH_LABEL=NAME: a controller's name here"
+    )
     a = p.parse_args(argv)
     groups = _groups(a.group)
+    names = dict(t.split("=", 1) for t in a.rename)
     rows = read_episodes(a.bench_dir)
+    for r in rows:
+        r["controller"] = names.get(r["controller"], r["controller"])
     result = compare(rows, groups)
     a.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(a.out / "compare.json", json.dumps(result, indent=1))
@@ -149,7 +172,10 @@ def main(argv: list[str] | None = None) -> int:
     keep = {c for base, runs in groups.values() for c in [base, *runs]}
     kept = [r for r in rows if r["controller"] in keep]
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    cols = [c for c in EPISODE_COLUMNS if c in rows[0]] + sorted(
+        c for c in rows[0] if c.startswith("formation_rmse_f")
+    )
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     w.writerows(kept)
     atomic_write_text(a.out / "episodes.csv", buf.getvalue())

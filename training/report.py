@@ -202,6 +202,12 @@ def plot(res: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def _plain_ticks():
+    from matplotlib.ticker import FuncFormatter
+
+    return FuncFormatter(lambda v, _: f"{v:g}")
+
+
 def learning_curves(
     run_dirs: list[Path],
     path: Path,
@@ -237,6 +243,11 @@ def learning_curves(
         ax.axhline(1000 * reference, color="k", ls="--", lw=1, label="base, zero residual")
     for (label, value), ls in zip((references or {}).items(), ("--", ":", "-.")):
         ax.axhline(1000 * value, color="k", ls=ls, lw=1, label=label)
+    lo, hi = ax.get_ylim()
+    vals = [v for line in ax.get_lines() for v in line.get_ydata() if v > 0]
+    if vals and max(vals) / min(vals) > 20:  # spans over a decade: log scale, labelled in mm
+        ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(_plain_ticks())
     ax.set_xlabel("env steps")
     ax.set_ylabel(ylabel)
     ax.set_title("learning curves: validation seeds, full-length episodes", fontsize=9)
@@ -280,4 +291,5 @@ def evaluate_cli(args) -> int:
     if paths:
         learning_curves([Path(p) for p in paths], out / "learning_curves.png")
     print(md)
+    print(f"{len(seeds)} seeds x {args.seconds:g} s -> {out}/eval.md (eval.json, eval.png)")
     return 0

@@ -1,10 +1,14 @@
 """Copy trained runs into the package as shipped models, with a model card each.
 
     python training/ship_models.py RUN [RUN ...] [--results docs/results/residual_leader_v1]
+    python training/ship_models.py RUN [RUN ...] --name residual_followers_predictor_v2 \
+        --results docs/results/residual_followers_v2
 
-A run ``.../residual_v1_s<seed>`` becomes ``training/models/residual_leader_v1_s<seed>/``:
-``config.json``, ``final/model.zip``, ``final/obs_stats.npz`` and ``MODEL_CARD.md``. With
-``--results`` the card quotes the run's row of that evaluation (``eval.json``).
+A run of training seed ``<seed>`` becomes ``training/models/<name>_s<seed>/`` (``--name``
+defaults to ``residual_leader_v1``): ``config.json``, ``final/model.zip``,
+``final/obs_stats.npz`` and ``MODEL_CARD.md``. With ``--results`` the card quotes the run's
+row of that evaluation (``eval.json`` of ``wmrf eval`` for a leader run, ``compare.md`` of
+:mod:`training.follower_report` for a followers' run).
 """
 
 from __future__ import annotations
@@ -82,18 +86,75 @@ def card(name: str, cfg, run: Path, result: dict | None, eval_res: dict | None) 
     return "\n".join(lines) + "\n"
 
 
+def follower_card(name: str, cfg, run: Path, results: str | None) -> str:
+    from wmrf_env.interface import FOLLOWER_OBS
+
+    res = cfg.residual
+    obs = list(FOLLOWER_OBS) + ["reference action 0 (normalised v)", "reference action 1 (w)"]
+    if res.observe_link_age:
+        obs.append("age of the held leader state (s)")
+    summary = (
+        json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
+    )
+    link = cfg.env.get("leader_link", {})
+    lines = [
+        f"# Model card: {name}",
+        "",
+        "- **What**: a parameter-shared PPO residual policy for every follower, on top of the "
+        f"followers' formation MPC commands (velocity level, alpha {res.alpha}).",
+        "- **Base controller**: `reference_smooth`'s settings"
+        + (
+            f", with the leader predictor {json.dumps(res.predictor.__dict__)}"
+            if res.predictor is not None
+            else ""
+        )
+        + (", and the recovery mode" if res.recovery is not None else "")
+        + ".",
+        f"- **Env**: the formation env (two followers, 10 ms step), wmrf-env {__version__}; the "
+        f"leader link of training: `{json.dumps(link)}` (delay, jitter and dropout drawn per "
+        "episode).",
+        f"- **Recipe**: training seed {cfg.seed} (the {cfg.num_envs} training envs' generators "
+        f"are seeded {cfg.seed * 1000}-{cfg.seed * 1000 + cfg.num_envs - 1}), "
+        f"{summary.get('num_timesteps', cfg.total_steps)} env steps, reward "
+        f"`{res.reward}` (slot distance / {res.reward_error_scale} m after "
+        f"{res.reward_after} s, failure floor), validation seeds "
+        f"{cfg.val_seeds[0]}-{cfg.val_seeds[-1]}.",
+        "- **Checkpoint**: the final one (no selection).",
+        "- **Action**: 2 entries in [-1, 1] per follower, `[v, w]` residual.",
+        f"- **Observation** (per follower, normalised by `final/obs_stats.npz`, {len(obs)} "
+        "entries; the leader entries are the leader as received over the link):",
+        "",
+        *[f"  {i}. {o}" for i, o in enumerate(obs)],
+        "",
+        f"Run it: `wmrf bench --controllers reference_predictor,{name}`.",
+    ]
+    if results:
+        lines += ["", f"Results: `{results}/compare.md`."]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+")
-    ap.add_argument("--results", default=None, help="an evaluation folder (eval.json)")
+    ap.add_argument("--results", default=None, help="an evaluation folder")
+    ap.add_argument("--name", default="residual_leader_v1", help="shipped name, before _s<seed>")
     args = ap.parse_args()
     eval_res = None
-    if args.results:
-        eval_res = json.loads((Path(args.results) / "eval.json").read_text())
     for r in args.runs:
         run = Path(r)
         cfg = load_config(str(run / "config.json"))
-        name = f"residual_leader_v1_s{cfg.seed}"
+        name = f"{args.name}_s{cfg.seed}"
+        if cfg.agent == "followers":
+            dst = MODELS_DIR / name
+            (dst / "final").mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(run / "config.json", dst / "config.json")
+            for f in ("model.zip", "obs_stats.npz"):
+                shutil.copyfile(run / "final" / f, dst / "final" / f)
+            (dst / "MODEL_CARD.md").write_text(follower_card(name, cfg, run, args.results))
+            print(f"shipped {run} as {dst}")
+            continue
+        if args.results and eval_res is None:
+            eval_res = json.loads((Path(args.results) / "eval.json").read_text())
         dst = MODELS_DIR / name
         (dst / "final").mkdir(parents=True, exist_ok=True)
         shutil.copyfile(run / "config.json", dst / "config.json")
