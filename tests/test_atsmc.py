@@ -176,3 +176,35 @@ def test_inner_step_must_divide_period():
     loop = LeaderLoopState(rob, a.initial_state(), rob[[3, 2]].copy(), np.zeros(2))
     with pytest.raises(ValueError, match="dt"):
         leader_period(loop, np.ones(2), 0.0, 0.1, a, P, NoDisturbance())
+
+
+def test_a_state_that_overflows_mid_period_ends_non_finite_instead_of_raising():
+    """The unbatched fast path runs on Python floats, where math.cos(inf) raises; a heading
+    that overflows within a period now gives the numpy path's non-finite state."""
+    a = ATSMC(P.inertia_diag, ATSMCConfig())
+    rob = initial_robot_state(np.zeros(3))
+    rob[5] = 1e307  # w: theta passes 1e308 and overflows within the period
+    loop = LeaderLoopState(rob, a.initial_state(), rob[[3, 2]].copy(), np.zeros(2))
+    with np.errstate(all="ignore"):  # as the engine steps: the state check ends the episode
+        out = leader_period(loop, np.ones(2), 0.0, 0.1, a, P, ConstantDisturbance(np.zeros(2)))
+    assert not np.all(np.isfinite(out.robot))
+    fine = leader_period(  # and a finite state takes the fast path to the numpy result
+        LeaderLoopState(rob * 0, a.initial_state(), np.zeros(2), np.zeros(2)),
+        np.ones(2),
+        0.0,
+        0.1,
+        a,
+        P,
+        ConstantDisturbance(np.zeros(2)),
+    )
+    slow = leader_period(
+        LeaderLoopState(rob * 0, a.initial_state(), np.zeros(2), np.zeros(2)),
+        np.ones(2),
+        0.0,
+        0.1,
+        a,
+        P,
+        ConstantDisturbance(np.zeros(2)),
+        scalar_fast_path=False,
+    )
+    np.testing.assert_allclose(fine.robot, slow.robot, rtol=0, atol=1e-12)

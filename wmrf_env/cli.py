@@ -217,7 +217,12 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     pp.add_argument("--variants", default="", help=HELP["variants"])
     pp.set_defaults(func=cmd_paper)
-    pt = sub.add_parser("train", help="train a residual (or pure) RL policy for the leader")
+    pt = sub.add_parser(
+        "train",
+        help="train a residual (or pure) RL policy for the leader or the followers",
+        description="Train one SB3 run from a JSON config (training/recipes/) with --set "
+        "overrides; checkpoints, validation history and the final model go to out_dir.",
+    )
     pt.add_argument("--config", default=None, help="JSON training config (training.config)")
     pt.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=HELP["set"])
     pt.add_argument("--resume", action="store_true", help=HELP["resume"])
@@ -225,7 +230,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--force", action="store_true", help="overwrite an out_dir that already holds a run"
     )
     pt.set_defaults(func=cmd_train)
-    pe = sub.add_parser("eval", help="evaluate trained runs against the reference")
+    pe = sub.add_parser(
+        "eval",
+        help="evaluate trained runs against the reference",
+        description="Evaluate trained leader runs (or shipped models) and every comparator "
+        "on held-out seeds; paired CIs vs the best deployable comparator; writes eval.md, "
+        "eval.json and plots to --out.",
+    )
     pe.add_argument(
         "--runs",
         nargs="*",
@@ -236,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument(
         "--seeds",
         default=None,
-        help="evaluation seeds, e.g. 3000000:3000030 (default: the fixed evaluation set "
+        help="evaluation seeds, a:b (half-open) or a,b,c (default: the fixed evaluation set "
         "3000000-3000029, disjoint from every training and validation seed, checked)",
     )
     pe.add_argument(
@@ -257,7 +268,11 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument("--out", default="results/eval", help="output folder")
     pe.set_defaults(func=cmd_eval)
     pb = sub.add_parser(
-        "bench", help="benchmark controllers on a frozen scenario suite (resumable)"
+        "bench",
+        help="benchmark controllers on a frozen scenario suite (resumable)",
+        description="Run controllers (built-ins, training runs, shipped models) on a frozen "
+        "suite's scenarios and seeds; cells are cached and resumed; writes summary.md, "
+        "results.json, episodes.csv and summary.png.",
     )
     pb.add_argument("--suite", default="standard", help="suite name or id (default: standard)")
     pb.add_argument(
@@ -268,7 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pb.add_argument("--scenarios", default=None, help="comma-separated subset of the suite")
     pb.add_argument(
-        "--seeds", default=None, help="override the suite's seeds (a:b or a,b,c; not citable)"
+        "--seeds",
+        default=None,
+        help="override the suite's seeds: a:b (half-open, a..b-1) or a,b,c; not citable",
     )
     pb.add_argument(
         "--seconds", type=float, default=None, help="override the episode length (not citable)"

@@ -23,6 +23,44 @@ from wmrf_env.robots._scalar_loop import leader_period_scalar
 from wmrf_env.robots.atsmc import ATSMC, ATSMCState
 
 
+def _scalar_period(
+    robot,
+    ctrl,
+    vd_all,
+    zd_all,
+    slope,
+    F_time,
+    atsmc,
+    plant,
+    torque_offset,
+    actuator_limit,
+    log,
+    log_start,
+    z_d0,
+    vd_prev,
+    vd_new,
+    T,
+) -> LeaderLoopState:
+    """One period on Python floats (:func:`leader_period_scalar`), as a loop state."""
+    r, E, F_hat = leader_period_scalar(
+        robot,
+        ctrl.E,
+        ctrl.F_hat,
+        vd_all,
+        zd_all,
+        slope,
+        F_time,
+        atsmc,
+        plant,
+        torque_offset,
+        actuator_limit,
+        log,
+        log_start,
+    )  # same arithmetic on Python floats (numpy overhead dominates 2-vectors)
+    z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
+    return LeaderLoopState(r, ATSMCState(E, F_hat), z_end, np.array(vd_new, dtype=float))
+
+
 def inner_steps(T: float, dt: float) -> int:
     """Number of inner steps per period; ``T / dt`` must be an integer."""
     n = int(round(T / dt))
@@ -99,25 +137,32 @@ def leader_period(
     d_time, d_vel = split_disturbance(disturbance)
     t_all = t0 + tau[..., 0]
     F_time = None if d_time is None else d_time(t_all, vd_all)
-    if scalar_fast_path and robot.ndim == 1 and d_vel is None and method == "rk4":
+    fast = scalar_fast_path and robot.ndim == 1 and d_vel is None and method == "rk4"
+    if fast and not np.all(np.isfinite(robot)):
+        fast = False  # a state that left the floats: the numpy path carries NaN/inf along
+    if fast:
         assert F_time is not None  # no velocity-dependent part: all of it is time-only
-        r, E, F_hat = leader_period_scalar(
-            robot,
-            ctrl.E,
-            ctrl.F_hat,
-            vd_all,
-            zd_all,
-            slope,
-            F_time,
-            atsmc,
-            plant,
-            torque_offset,
-            actuator_limit,
-            log,
-            log_start,
-        )  # same arithmetic on Python floats (numpy overhead dominates 2-vectors)
-        z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
-        return LeaderLoopState(r, ATSMCState(E, F_hat), z_end, np.array(vd_new, dtype=float))
+        try:
+            return _scalar_period(
+                robot,
+                ctrl,
+                vd_all,
+                zd_all,
+                slope,
+                F_time,
+                atsmc,
+                plant,
+                torque_offset,
+                actuator_limit,
+                log,
+                log_start,
+                z_d0,
+                vd_prev,
+                vd_new,
+                T,
+            )
+        except (ValueError, OverflowError):  # math.cos(inf) raises where numpy gives NaN
+            pass
     for j in range(n):
         vd = vd_all[j]
         z = robot[..., Z]
