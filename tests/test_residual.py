@@ -191,8 +191,12 @@ def test_train_save_load_resume_eval_smoke(tmp_path, algo):
     assert saved["seeds"] == [11, 12] and (out / "eval.md").is_file()
     assert set(saved["controllers"]) == {"reference", "reference_integral", ctrl.name}
     assert (out / "learning_curves.png").is_file()
-    assert main(args + ["--out", str(out), "--comparators", "nope"]) == 2
-    assert main(["eval", "--runs", str(tmp_path), "--seeds", "7:9", "--out", str(out)]) == 2
+    before = (out / "eval.json").read_bytes()
+    assert main(args + ["--out", str(out)]) == 2  # a rerun never overwrites silently
+    assert (out / "eval.json").read_bytes() == before
+    force = ["--out", str(out), "--force"]
+    assert main(args + force + ["--comparators", "nope"]) == 2
+    assert main(["eval", "--runs", str(tmp_path), "--seeds", "7:9", *force]) == 2
 
 
 def test_training_killed_then_resumed_reaches_target(tmp_path):

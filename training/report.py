@@ -261,6 +261,11 @@ def learning_curves(
 def evaluate_cli(args) -> int:
     from training.train import load_controller
 
+    if (Path(args.out) / "eval.json").exists() and not getattr(args, "force", False):
+        raise ValueError(
+            f"--out {args.out} already holds an evaluation (eval.json); --force overwrites it, "
+            "or choose another --out"
+        )
     seeds = parse_seeds(args.seeds) if args.seeds else list(EVAL_SEEDS)
     from training import models
 

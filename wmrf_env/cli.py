@@ -265,7 +265,10 @@ def build_parser() -> argparse.ArgumentParser:
     pe.add_argument(
         "--config", default=None, help="training config for env/residual setup when no run is given"
     )
-    pe.add_argument("--out", default="results/eval", help="output folder")
+    pe.add_argument("--out", default="results/eval", help="output folder (default results/eval)")
+    pe.add_argument(
+        "--force", action="store_true", help="overwrite an --out that holds an evaluation"
+    )
     pe.set_defaults(func=cmd_eval)
     pb = sub.add_parser(
         "bench",
