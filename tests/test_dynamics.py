@@ -258,8 +258,10 @@ def test_robot_params_validation(kwargs, field):
 
 
 def test_robot_params_accepts_boundary_values():
-    p = RobotParams(d=0.0, J=1e-9)
+    p = RobotParams(d=0.0, J=1e-4)
     assert p.d == 0.0
+    with pytest.raises(ValueError, match=r"J must be in \[0.0001, 10000.0\], got 1e-09"):
+        RobotParams(d=0.0, J=1e-9)  # below the physical range: accelerations overflow
     p = RobotParams(J=0.0601, m=6.0, d=0.1)
     assert p.inertia_diag[1] > 0
 
