@@ -164,3 +164,35 @@ def test_linear_learning_rate_schedule():
     assert lr(1.0) == 0.01 and lr(0.25) == pytest.approx(0.0025) and lr(0.0) == 0.0
     with pytest.raises(ValueError, match="learning_rate_schedule must be one of"):
         load_config(None, ['learning_rate_schedule="cosine"'])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_shipped_follower_models_run_in_the_bench(seed):
+    """The shipped learned followers build as the bench's follower agent (their training
+    env's reference, predictor and recovery mode) and act finitely on a link scenario."""
+    pytest.importorskip("stable_baselines3")
+    from training import models
+    from wmrf_env.bench import controllers as bc
+    from wmrf_env.bench.runner import Measurement
+    from wmrf_env.bench.suites import get_suite
+    from wmrf_env.vector import FormationVectorEnv
+
+    name = f"residual_followers_predictor_v3_s{seed}"
+    assert name in models.available()
+    spec = bc.resolve_controller(name)
+    sc = get_suite("standard-v2").scenario("comm_jitter")
+    cfg = sc.env_config(1.0)
+    agent = bc.build(spec, cfg, 2)
+    assert isinstance(agent, bc.FollowerModelAgent) and agent.policy.ctrl.recovery is not None
+    agent.reset()
+    venv = FormationVectorEnv(2, view="formation", config=cfg)
+    venv.reset(seed=[100000, 100001])
+    meas = Measurement(sc, cfg, [100000, 100001])
+    for _ in range(20):
+        s, fv = meas(venv.full_state())
+        agent.observe_link(meas.age)
+        a = agent.act(s, fv, None)
+        assert a.shape == (2, 6) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+        venv.step(a)
+    card = (models.path(name) / "MODEL_CARD.md").read_text()
+    assert "residual_followers_predictor_v3.json" in card and f"training seed {seed}" in card

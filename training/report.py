@@ -252,7 +252,7 @@ def learning_curves(
     ax.set_ylabel(ylabel)
     ax.set_title("learning curves: validation seeds, full-length episodes", fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the data
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return True

@@ -1,8 +1,8 @@
 """Copy trained runs into the package as shipped models, with a model card each.
 
     python training/ship_models.py RUN [RUN ...] [--results docs/results/residual_leader_v1]
-    python training/ship_models.py RUN [RUN ...] --name residual_followers_predictor_v2 \
-        --results docs/results/residual_followers_v2
+    python training/ship_models.py RUN [RUN ...] --name residual_followers_predictor_v3 \
+        --results docs/results/residual_followers
 
 A run of training seed ``<seed>`` becomes ``training/models/<name>_s<seed>/`` (``--name``
 defaults to ``residual_leader_v1``): ``config.json``, ``final/model.zip``,
@@ -113,7 +113,8 @@ def follower_card(name: str, cfg, run: Path, results: str | None) -> str:
         f"- **Env**: the formation env (two followers, 10 ms step), wmrf-env {__version__}; the "
         f"leader link of training: `{json.dumps(link)}` (delay, jitter and dropout drawn per "
         "episode).",
-        f"- **Recipe**: training seed {cfg.seed} (the {cfg.num_envs} training envs' generators "
+        f"- **Recipe**: `training/recipes/{name.rsplit('_s', 1)[0]}.json`, training seed "
+        f"{cfg.seed} (the {cfg.num_envs} training envs' generators "
         f"are seeded {cfg.seed * 1000}-{cfg.seed * 1000 + cfg.num_envs - 1}), "
         f"{summary.get('num_timesteps', cfg.total_steps)} env steps, reward "
         f"`{res.reward}` (slot distance / {res.reward_error_scale} m after "

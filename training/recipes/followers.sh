@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the learned followers of docs/residual-rl.md (the leader-link section): 3 training
-# seeds of each follower recipe (residual on reference_predictor, residual on reference_smooth,
-# both with the recovery mode), two runs at a time (one per core). Every run checkpoints;
+# seeds of each follower recipe (v2: residual on reference_predictor and on reference_smooth,
+# both with the recovery mode; v3: on the predictor, learning-rate decay), two at a time. Every run checkpoints;
 # rerunning this script resumes the runs that were interrupted and skips finished ones.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -18,3 +18,6 @@ run() {  # recipe, seed
 ( run predictor 0; run predictor 2; run smooth 1 ) &
 ( run predictor 1; run smooth 0; run smooth 2 ) &
 wait
+# v3: the predictor recipe with the linear learning-rate decay, three seeds (wmrf sweep)
+wmrf sweep --recipes training/recipes/residual_followers_predictor_v3.json --seeds 0:3 \
+  --out "$OUT"
