@@ -127,3 +127,23 @@ def test_a_killed_sweep_resumes_without_redoing_finished_runs(tmp_path):
 class _Null:
     def write(self, text):
         pass
+
+
+def test_sweep_eval_evaluates_each_recipe_across_its_seeds(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    from wmrf_env.cli import main
+
+    r = _recipe(tmp_path)
+    out = tmp_path / "sweep"
+    args = ["sweep", "--recipes", r, "--seeds", "0:2", "--workers", "1", "--out", str(out)]
+    rc = main(args + ["--eval", "--eval-seeds", "3000000,3000001", "--eval-seconds", "1"])
+    assert rc == 0
+    res = json.loads((out / "tiny_eval" / "eval.json").read_text())
+    runs = [n for n in res["controllers"] if n.endswith(("tiny_s0", "tiny_s1"))]
+    assert len(runs) == 2 and res["seeds"] == [3000000, 3000001]
+    assert "tiny_eval/eval.md" in capsys.readouterr().out
+    fr = tmp_path / "f.json"
+    fr.write_text(json.dumps({**TINY, "agent": "followers"}))
+    bad = ["sweep", "--recipes", str(fr), "--out", str(tmp_path / "o"), "--eval"]
+    assert main(bad) == 2 and "--eval evaluates leader runs" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

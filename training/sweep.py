@@ -10,7 +10,9 @@ skipped; an interrupted one resumes from its checkpoint (``wmrf train --resume``
 fails is reported and the sweep goes on. ``sweep.json`` / ``sweep.md`` (per run: status,
 steps, wall time, final validation RMSE) are written atomically after every finished run and
 printed at the end. Every grid is checked before anything starts: each run's config is
-built (and validated) first, naming the key that is wrong.
+built (and validated) first, naming the key that is wrong. With ``--eval`` every group of
+runs (a recipe and grid combination, all its seeds) is then evaluated as ``wmrf eval`` does
+(the fixed held-out set by default; leader runs).
 """
 
 from __future__ import annotations
@@ -212,11 +214,54 @@ def run_sweep(
     return [rows[j.name] for j in jobs]
 
 
+def evaluate_groups(
+    jobs: list[Job], rows: list[dict], out: str | Path, seeds: list[int], seconds: float
+) -> list[Path]:
+    """``wmrf eval`` of each recipe-and-grid group's finished runs (all its seeds together).
+
+    Writes ``<out>/<group>_eval/eval.md`` and ``eval.json`` (every comparator, paired CIs vs
+    the best deployable one, as ``wmrf eval``); returns those folders.
+    """
+    from training.report import evaluate
+    from training.report import markdown as eval_markdown
+    from training.train import load_controller
+
+    groups: dict[str, list[Job]] = {}
+    for j, r in zip(jobs, rows):
+        if r["status"] != "failed":
+            groups.setdefault(j.name.rsplit("_s", 1)[0], []).append(j)
+    written = []
+    for name, members in groups.items():
+        cfg = load_config(members[0].recipe, list(members[0].sets))
+        runs = [load_controller(j.out_dir) for j in members]
+        res = evaluate(cfg, runs, seeds, seconds)
+        folder = Path(out) / f"{name}_eval"
+        atomic_write_text(folder / "eval.json", json.dumps(res, indent=2))
+        atomic_write_text(folder / "eval.md", eval_markdown(res))
+        written.append(folder)
+    return written
+
+
 def sweep_cli(args) -> int:
     recipes = [r.strip() for r in args.recipes.split(",") if r.strip()] if args.recipes else []
     seeds = [int(s) for s in parse_seeds(args.seeds)]
     jobs = plan(recipes, seeds, args.set, parse_grid(args.grid), args.out)
+    eval_seeds: list[int] = []
+    if args.eval:
+        from training.report import EVAL_SEEDS
+
+        followers = [j.name for j in jobs if load_config(j.recipe, list(j.sets)).agent != "leader"]
+        if followers:
+            raise ValueError(
+                f"--eval evaluates leader runs (wmrf eval); {followers[0]} trains followers: "
+                "evaluate them with wmrf bench (docs/residual-rl.md)"
+            )
+        eval_seeds = parse_seeds(args.eval_seeds) if args.eval_seeds else list(EVAL_SEEDS)
     rows = run_sweep(jobs, args.out, args.backend, args.workers, args.address)
     print(markdown(rows))
     print(f"-> {Path(args.out) / 'sweep.md'}")
+    if args.eval:
+        for folder in evaluate_groups(jobs, rows, args.out, eval_seeds, args.eval_seconds):
+            print((folder / "eval.md").read_text())
+            print(f"-> {folder / 'eval.md'}")
     return 1 if any(r["status"] == "failed" for r in rows) else 0

@@ -323,6 +323,19 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--backend", default="local", choices=("local", "ray"), help=HELP["backend"])
     ps.add_argument("--address", default=None, help="Ray cluster address (default: a local one)")
     ps.add_argument("--workers", type=int, default=None, help="runs at a time (default: all cores)")
+    ps.add_argument(
+        "--eval",
+        action="store_true",
+        help="then evaluate each recipe's runs across seeds as wmrf eval (leader runs)",
+    )
+    ps.add_argument(
+        "--eval-seeds",
+        default=None,
+        help="evaluation seeds for --eval, a:b or a,b,c (default: the fixed evaluation set)",
+    )
+    ps.add_argument(
+        "--eval-seconds", type=float, default=40.0, help="episode length for --eval (s)"
+    )
     ps.set_defaults(func=cmd_sweep)
     return p
 
