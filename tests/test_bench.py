@@ -856,3 +856,20 @@ def test_damaged_cell_files_are_recomputed_and_said(tmp_path, damage):
     log = io.StringIO()
     run_bench(out=tmp_path / "b", workers=1, plots=False, stream=log, **kw)
     assert "recomputing" not in log.getvalue() and "1 done before" in log.getvalue()
+
+
+def test_a_subset_run_keeps_the_folders_fuller_report(tmp_path):
+    """A rerun of one controller into a folder holding a two-controller run: summary.md,
+    episodes.csv and results.json still hold both (the other's cells kept, not rerun)."""
+    kw = dict(suite="smoke", scenarios=["train"], workers=1, plots=False, out=tmp_path / "b")
+    full = run_bench(controllers=["classical", "reference"], progress=False, **kw)
+    log = io.StringIO()
+    sub = run_bench(controllers=["classical"], stream=log, **kw)
+    assert "keeps 1 cell(s) of an earlier run" in log.getvalue()
+    assert sub["controllers"] == ["classical", "reference"]
+    assert [strip_timing(c) for c in sub["cells"]] == [strip_timing(c) for c in full["cells"]]
+    text = (tmp_path / "b" / "summary.md").read_text()
+    assert "| reference |" in text and "| classical |" in text
+    assert "reference" in (tmp_path / "b" / "episodes.csv").read_text()
+    saved = json.loads((tmp_path / "b" / "results.json").read_text())
+    assert saved["controllers"] == ["classical", "reference"]

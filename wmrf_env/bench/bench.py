@@ -123,6 +123,52 @@ def plan(
     return suite, specs, cells
 
 
+def _earlier_cells(out: Path, suite: Suite, cells: list[Cell]) -> tuple[list[dict], dict]:
+    """Cells of an earlier run in ``out`` that this run does not cover, to keep in its report.
+
+    A frozen run with a subset of the controllers or scenarios never truncates the folder's
+    report: the earlier frozen run's other cells stay in it when they are of the same suite
+    (hash), package version, seeds and length, and their cell files are intact. Returns the
+    cells and their controllers' specs (name -> spec).
+    """
+    f = out / "results.json"
+    try:
+        prev = json.loads(f.read_text()) if f.is_file() else None
+    except (ValueError, UnicodeDecodeError):
+        return [], {}
+    if not (
+        isinstance(prev, dict)
+        and prev.get("suite_hash") == suite_hash(suite)
+        and prev.get("package_version") == _version()
+        and prev.get("frozen_seeds") is True
+        and isinstance(prev.get("cells"), list)
+    ):
+        return [], {}
+    pairs = {(c.controller.name, c.scenario) for c in cells}
+    plan_of = {c.scenario: (list(c.seeds), c.seconds) for c in cells}
+    specs = {s.get("name"): s for s in prev.get("controller_specs", []) if isinstance(s, dict)}
+    kept: list[dict] = []
+    for c in prev["cells"]:
+        if not isinstance(c, dict) or (c.get("controller"), c.get("scenario")) in pairs:
+            continue
+        if c.get("controller") not in specs:
+            continue
+        sc = c.get("scenario")
+        if sc in plan_of and plan_of[sc] != (c.get("seeds"), c.get("seconds")):
+            continue  # the same scenario on other seeds or length: not comparable
+        if sc not in plan_of and not any(s.name == sc for s in suite.scenarios):
+            continue
+        path = out / "cells" / f"{c['controller']}__{sc}.json"
+        try:
+            disk = json.loads(path.read_text())
+        except (OSError, ValueError, UnicodeDecodeError):
+            continue
+        if _intact(disk) and disk["key"] == c.get("key") and disk["status"] in ("ok", "error"):
+            kept.append(disk)
+    used = {c["controller"] for c in kept}
+    return kept, {n: v for n, v in specs.items() if n in used}
+
+
 def default_out(suite_id: str, seeds=None, seconds=None) -> Path:
     """The default output folder: ``results/bench/<suite>``.
 
@@ -255,13 +301,21 @@ def run_bench(
         if bar:
             bar.close()
     ordered = [finished[c.key] for c in cells]
+    frozen = seeds is None and seconds is None
+    kept, kept_specs = _earlier_cells(out, suite_obj, cells) if frozen else ([], {})
+    if kept:
+        stream.write(
+            f"wmrf bench: the report also keeps {len(kept)} cell(s) of an earlier run in {out} "
+            "(same suite, seeds, length and version; not rerun)\n"
+        )
+        ordered += kept
     rows, warnings = report.aggregates(ordered, suite_obj)
     errors = [
         f"{c['controller']} on {c['scenario']}: {c['error'].splitlines()[0]}"
         for c in ordered
         if c["status"] == "error"
     ]
-    frozen = seeds is None and seconds is None
+    names = {s.name for s in specs}
     result = {
         "suite": suite_obj.id,
         "suite_hash": suite_hash(suite_obj),
@@ -272,9 +326,12 @@ def run_bench(
         "cells_wall_s": float(sum(c["wall_s"] for c in ordered)),
         "backend": backend,
         "frozen_seeds": frozen,
-        "controllers": [s.name for s in specs],
-        "controller_specs": [asdict(s) for s in specs],
-        "scenarios": list(dict.fromkeys(c.scenario for c in cells)),
+        "controllers": [s.name for s in specs] + [n for n in kept_specs if n not in names],
+        "controller_specs": [asdict(s) for s in specs]
+        + [v for n, v in kept_specs.items() if n not in names],
+        "scenarios": list(
+            dict.fromkeys([c.scenario for c in cells] + [c["scenario"] for c in kept])
+        ),
         "scenario_defs": [asdict(s) for s in suite_obj.scenarios],
         "warnings": warnings + [f"cell raised: {e}" for e in errors],
         "aggregates": rows,
