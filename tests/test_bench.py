@@ -6,14 +6,12 @@ import dataclasses
 import io
 import json
 import os
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import kill_when
 
 from baselines.classical import ClassicalConfig, ClassicalPolicy, kanayama
 from wmrf_env.bench import controllers as bc
@@ -503,16 +501,7 @@ def test_resume_after_kill(tmp_path):
         "--out",
         str(out),
     ]
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.time() + 120
-        while time.time() < deadline and not list((out / "cells").glob("*.json")):
-            time.sleep(0.05)
-        p.send_signal(signal.SIGKILL)
-        p.wait(30)
-    finally:
-        if p.poll() is None:
-            p.kill()
+    kill_when(cmd, lambda: bool(list((out / "cells").glob("*.json"))), 120)
     first = _files(out)
     assert 1 <= len(first) < 6, "kill came too late to test resuming"
     for text in first.values():

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import kill_when
 
 import wmrf_env  # noqa: F401
 from baselines.policy import ReferencePolicy
@@ -224,14 +223,8 @@ def test_training_killed_then_resumed_reaches_target(tmp_path):
         "--set",
         'algo_kwargs={"n_steps": 100, "batch_size": 100, "n_epochs": 1}',
     ]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     state = out / "checkpoint" / "state.json"
-    t0 = time.time()
-    while not state.is_file() and time.time() - t0 < 120:
-        time.sleep(0.2)
-    time.sleep(0.5)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    kill_when(args, state.is_file, 120, settle=0.5)
     assert state.is_file()
     done_before = json.loads(state.read_text())["num_timesteps"]
     assert done_before < 6000

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
+from conftest import kill_when
 
 from training.sweep import parse_grid, plan, run_sweep
 
@@ -104,17 +103,8 @@ def test_a_killed_sweep_resumes_without_redoing_finished_runs(tmp_path):
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "wmrf_env.cli", "sweep", "--recipes", r, "--seeds", "0:2"]
     cmd += ["--workers", "1", "--out", str(out)]
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.time() + 300
-        second = out / "tiny_s1" / "checkpoint" / "state.json"
-        while time.time() < deadline and not second.is_file():
-            time.sleep(0.1)
-        p.send_signal(signal.SIGKILL)
-        p.wait(30)
-    finally:
-        if p.poll() is None:
-            p.kill()
+    second = out / "tiny_s1" / "checkpoint" / "state.json"
+    kill_when(cmd, second.is_file, 300)
     assert (out / "tiny_s0" / "summary.json").is_file() and second.is_file()
     first_model = (out / "tiny_s0" / "final" / "model.zip").read_bytes()
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)

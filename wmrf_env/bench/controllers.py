@@ -450,11 +450,14 @@ def _flat(acts: dict, agents) -> np.ndarray:
 
 
 class ReferenceAgent(Agent):
-    def __init__(self, cfg, options: ReferenceOptions, batch: int) -> None:
+    def __init__(
+        self, cfg, options: ReferenceOptions, batch: int, policy: ReferencePolicy | None = None
+    ) -> None:
+        """``policy``, if given, replaces the one ``options`` describe (a training run's)."""
         atsmc = options.atsmc
         if options.limits:
             atsmc = dataclasses.replace(atsmc, u_max=tuple(cfg.u_max))
-        self.policy = ReferencePolicy(
+        self.policy = policy or ReferencePolicy(
             cfg,
             options.mpc,
             atsmc,
@@ -597,16 +600,9 @@ class FollowerModelAgent(ReferenceAgent):
 
         self.ctrl = ctrl = load_controller(options.path, options.which)
         res = ctrl.residual
-        ref = ReferenceOptions(  # the reference of the run's training env
-            mpc=res.mpc,
-            atsmc=res.atsmc,
-            compensation=res.compensation,
-            lateral_integral=res.lateral_integral,
-            lateral_window=res.lateral_window,
-            predictor=res.predictor,
-            recovery=res.recovery,
-        )
-        super().__init__(cfg, ref, batch)
+        # the reference of the run's training env, built as training builds it
+        ref = ReferenceOptions(compensation=res.compensation)
+        super().__init__(cfg, ref, batch, policy=res.reference_policy(cfg, batch))
         self.pure = ctrl.mode == "pure"
         self.alpha = float(np.atleast_1d(np.asarray(res.alpha, dtype=float))[-1])
         self.slots = cfg.slots

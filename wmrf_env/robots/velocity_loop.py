@@ -23,44 +23,6 @@ from wmrf_env.robots._scalar_loop import leader_period_scalar
 from wmrf_env.robots.atsmc import ATSMC, ATSMCState
 
 
-def _scalar_period(
-    robot,
-    ctrl,
-    vd_all,
-    zd_all,
-    slope,
-    F_time,
-    atsmc,
-    plant,
-    torque_offset,
-    actuator_limit,
-    log,
-    log_start,
-    z_d0,
-    vd_prev,
-    vd_new,
-    T,
-) -> LeaderLoopState:
-    """One period on Python floats (:func:`leader_period_scalar`), as a loop state."""
-    r, E, F_hat = leader_period_scalar(
-        robot,
-        ctrl.E,
-        ctrl.F_hat,
-        vd_all,
-        zd_all,
-        slope,
-        F_time,
-        atsmc,
-        plant,
-        torque_offset,
-        actuator_limit,
-        log,
-        log_start,
-    )  # same arithmetic on Python floats (numpy overhead dominates 2-vectors)
-    z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
-    return LeaderLoopState(r, ATSMCState(E, F_hat), z_end, np.array(vd_new, dtype=float))
-
-
 def inner_steps(T: float, dt: float) -> int:
     """Number of inner steps per period; ``T / dt`` must be an integer."""
     n = int(round(T / dt))
@@ -142,10 +104,11 @@ def leader_period(
         fast = False  # a state that left the floats: the numpy path carries NaN/inf along
     if fast:
         assert F_time is not None  # no velocity-dependent part: all of it is time-only
-        try:
-            return _scalar_period(
+        try:  # the same arithmetic on Python floats (numpy overhead dominates 2-vectors)
+            r, E, F_hat = leader_period_scalar(
                 robot,
-                ctrl,
+                ctrl.E,
+                ctrl.F_hat,
                 vd_all,
                 zd_all,
                 slope,
@@ -156,11 +119,9 @@ def leader_period(
                 actuator_limit,
                 log,
                 log_start,
-                z_d0,
-                vd_prev,
-                vd_new,
-                T,
             )
+            z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
+            return LeaderLoopState(r, ATSMCState(E, F_hat), z_end, np.array(vd_new, dtype=float))
         except (ValueError, OverflowError):  # math.cos(inf) raises where numpy gives NaN
             pass
     for j in range(n):
