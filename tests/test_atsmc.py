@@ -178,6 +178,7 @@ def test_inner_step_must_divide_period():
         leader_period(loop, np.ones(2), 0.0, 0.1, a, P, NoDisturbance())
 
 
+@pytest.mark.reliability("physics")
 def test_a_state_that_overflows_mid_period_ends_non_finite_instead_of_raising():
     """The unbatched fast path runs on Python floats, where math.cos(inf) raises; a heading
     that overflows within a period now gives the numpy path's non-finite state."""

@@ -447,6 +447,7 @@ def test_failing_controller_is_recorded_and_bench_goes_on(tmp_path, monkeypatch)
     assert "2 done before, 1 to run" in log.getvalue()
 
 
+@pytest.mark.reliability("actions")
 def test_non_finite_actions_fail_only_that_episode(tmp_path, monkeypatch):
     from wmrf_env.bench import runner
 
@@ -481,6 +482,7 @@ def test_results_survive_a_failed_write(tmp_path, monkeypatch):
     assert not list(out.glob("*.tmp")) and not list((out / "cells").glob("*.tmp"))
 
 
+@pytest.mark.reliability("faults")
 def test_resume_after_kill(tmp_path):
     """SIGKILL a bench after its first finished cell; the rerun keeps it and completes."""
     out = tmp_path / "b"
@@ -817,6 +819,7 @@ def test_the_predictors_recovery_keeps_the_formation_the_mpc_loses(tmp_path, mon
     assert ep["reference_predictor"]["failure_reason"] == ""
 
 
+@pytest.mark.reliability("files")
 @pytest.mark.parametrize(
     "damage",
     [
@@ -847,6 +850,7 @@ def test_damaged_cell_files_are_recomputed_and_said(tmp_path, damage):
     assert "recomputing" not in log.getvalue() and "1 done before" in log.getvalue()
 
 
+@pytest.mark.reliability("overwrite")
 def test_a_subset_run_keeps_the_folders_fuller_report(tmp_path):
     """A rerun of one controller into a folder holding a two-controller run: summary.md,
     episodes.csv and results.json still hold both (the other's cells kept, not rerun)."""

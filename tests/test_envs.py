@@ -165,6 +165,7 @@ def test_max_cycles_is_an_alias_of_the_episode_length():
         formation_v0.parallel_env(max_cycles=2.5)
 
 
+@pytest.mark.reliability("episode-length")
 def test_zero_step_episodes_are_refused():
     with pytest.raises(ValueError, match="episode_seconds"):
         formation_v0.parallel_env(leader_action="torque", episode_seconds=0.004)
@@ -302,6 +303,7 @@ def test_subnormal_actions_are_accepted():
     assert np.all(np.isfinite(env.full_state()))
 
 
+@pytest.mark.reliability("physics")
 def test_forced_divergence_terminates_with_reason_and_reset_is_valid():
     env = LeaderTrackingEnv(initial="paper", disturbance="none")
     env.reset(seed=0)
@@ -476,6 +478,7 @@ def test_render_mode_validated():
         formation_v0.parallel_env(render_mode="ascii")
 
 
+@pytest.mark.reliability("episode-length")
 def test_max_cycles_and_episode_seconds_together_are_refused():
     with pytest.raises(ValueError, match="max_cycles=5 or episode_seconds=3.0, not both"):
         formation_v0.parallel_env(max_cycles=5, episode_seconds=3.0)

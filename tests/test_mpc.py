@@ -208,6 +208,7 @@ class _FakeResult:
         self.x = x
 
 
+@pytest.mark.reliability("solver")
 @pytest.mark.parametrize("status", sorted(k for k in STATUS_NAMES if k > 0))
 @pytest.mark.parametrize("kind", ["leader", "follower"])
 def test_every_osqp_status_gives_finite_in_bounds_command(status, kind, monkeypatch):
@@ -288,6 +289,7 @@ def test_solver_exception_is_handled(monkeypatch):
     assert np.all(np.isfinite(cmd))
 
 
+@pytest.mark.reliability("solver")
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
 @pytest.mark.parametrize("shortcut", ["on", "off"])
 def test_nan_qp_data_is_its_own_status_and_never_reaches_the_solver(solver, shortcut, monkeypatch):

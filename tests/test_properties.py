@@ -77,12 +77,16 @@ def _run(kw, seed):
             assert info["final_info"][i]["termination_reason"], "termination without a reason"
 
 
+@pytest.mark.reliability("actions")
+@pytest.mark.reliability("physics")
 @FAST
 @given(EXTREME, st.integers(0, 2**31))
 def test_extreme_valid_configs_step_finitely(kw, seed):
     _run(kw, seed)
 
 
+@pytest.mark.reliability("actions")
+@pytest.mark.reliability("physics")
 @pytest.mark.slow
 @SLOW
 @given(EXTREME, st.integers(0, 2**31))
@@ -109,12 +113,16 @@ def _check_invalid(item):
     assert name in str(exc.value), str(exc.value)
 
 
+@pytest.mark.reliability("physics")
+@pytest.mark.reliability("types")
 @FAST
 @given(INVALID)
 def test_invalid_values_are_refused_naming_the_field(item):
     _check_invalid(item)
 
 
+@pytest.mark.reliability("physics")
+@pytest.mark.reliability("types")
 @pytest.mark.slow
 @SLOW
 @given(INVALID)

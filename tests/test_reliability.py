@@ -3,16 +3,21 @@ the field, or handled without leaving the env unusable."""
 
 from __future__ import annotations
 
+import time
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import wmrf_env  # noqa: F401  (registers the envs)
 from wmrf_env import formation_v1
+from wmrf_env.cli import main
 from wmrf_env.config import make_config
 from wmrf_env.disturbances import DisturbanceRanges
 
 
+@pytest.mark.reliability("physics")
+@pytest.mark.reliability("types")
 @pytest.mark.parametrize(
     "kw, match",
     [
@@ -41,12 +46,14 @@ def test_bad_env_values_name_the_field(kw, match):
         formation_v1.parallel_env(**kw)
 
 
+@pytest.mark.reliability("physics")
 def test_negative_friction_is_refused_and_zero_friction_accepted():
     with pytest.raises(ValueError, match="coulomb"):
         DisturbanceRanges(coulomb=(-3.0, 3.0))
     assert DisturbanceRanges(coulomb=(0.0, 3.0), viscous=(0.0, 0.0)).coulomb == (0.0, 3.0)
 
 
+@pytest.mark.reliability("types")
 @pytest.mark.parametrize("seed", [1.5, "3", True])
 def test_vector_reset_seed_types(seed):
     envs = gym.make_vec(
@@ -60,6 +67,8 @@ def test_vector_reset_seed_types(seed):
     assert np.all(np.isfinite(obs))
 
 
+@pytest.mark.reliability("actions")
+@pytest.mark.reliability("types")
 @pytest.mark.parametrize("actions", [None, [np.zeros(2)] * 3, np.zeros((3, 2))])
 def test_parallel_step_needs_a_dict(actions):
     env = formation_v1.parallel_env()
@@ -69,6 +78,7 @@ def test_parallel_step_needs_a_dict(actions):
     env.step({a: np.zeros(2) for a in env.agents})  # the env still steps
 
 
+@pytest.mark.reliability("actions")
 @pytest.mark.parametrize("make", [formation_v1.env, formation_v1.raw_env])
 def test_aec_refuses_a_bad_action_when_it_is_submitted_and_stays_usable(make):
     env = make()
@@ -91,6 +101,7 @@ def _bench(*args):
     return main(base + ["--seconds", "0.5", "--no-plots", *args])
 
 
+@pytest.mark.reliability("cli")
 @pytest.mark.parametrize("where", ["file", "under_file", "cells_file"])
 def test_bench_refuses_an_unusable_out_before_any_cell(tmp_path, capsys, where):
     f = tmp_path / "f"
@@ -104,6 +115,7 @@ def test_bench_refuses_an_unusable_out_before_any_cell(tmp_path, capsys, where):
     assert len(err) == 1 and err[0].startswith(f"wmrf bench: --out {out}: cannot write")
 
 
+@pytest.mark.reliability("cli")
 @pytest.mark.parametrize("flag", ["--scenarios", "--controllers"])
 def test_bench_refuses_an_empty_selection(tmp_path, capsys, flag):
     from wmrf_env.cli import main
@@ -113,6 +125,7 @@ def test_bench_refuses_an_empty_selection(tmp_path, capsys, flag):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.reliability("overwrite")
 def test_custom_bench_runs_get_their_own_folder():
     from wmrf_env.bench.bench import default_out
 
@@ -122,6 +135,8 @@ def test_custom_bench_runs_get_their_own_folder():
     assert a.name.startswith("smoke-v1_custom_") and a == default_out("smoke-v1", (1, 2))
 
 
+@pytest.mark.reliability("types")
+@pytest.mark.reliability("cli")
 @pytest.mark.parametrize(
     "setting, match",
     [
@@ -148,3 +163,17 @@ def test_bad_training_settings_fail_cleanly_and_write_nothing(tmp_path, capsys, 
     assert rc == 2 and len(err) == 1 and re.search(match, err[0]), err
     assert err[0].startswith("wmrf train: ")
     assert not out.exists()
+
+
+@pytest.mark.reliability("cli")
+def test_a_ray_address_that_does_not_answer_fails_quickly(tmp_path, capsys):
+    """``--address host:port`` with nothing listening: one line, rc 2, within the 15 s probe
+    (``ray.init`` alone waited without a bound), and no cell runs."""
+    pytest.importorskip("ray")
+    args = ["bench", "--backend", "ray", "--address", "127.0.0.1:1", "--out", str(tmp_path)]
+    t0 = time.perf_counter()
+    rc = main([*args, "--scenarios", "paper", "--controllers", "reference"])
+    assert rc == 2 and time.perf_counter() - t0 < 60
+    err = capsys.readouterr().err
+    assert "could not reach the Ray cluster at '127.0.0.1:1'" in err
+    assert not list((tmp_path / "cells").glob("*.json"))

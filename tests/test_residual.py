@@ -106,6 +106,7 @@ def test_bad_residual_config(kw, field):
         ResidualConfig(**kw)
 
 
+@pytest.mark.reliability("cli")
 def test_bad_training_configs_fail_before_training(tmp_path):
     from training.config import load_config
 
@@ -149,6 +150,7 @@ def _tiny(tmp_path, algo, extra=()):
     return load_config(None, sets + list(extra))
 
 
+@pytest.mark.reliability("overwrite")
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_train_save_load_resume_eval_smoke(tmp_path, algo):
     pytest.importorskip("stable_baselines3")
@@ -198,6 +200,7 @@ def test_train_save_load_resume_eval_smoke(tmp_path, algo):
     assert main(["eval", "--runs", str(tmp_path), "--seeds", "7:9", *force]) == 2
 
 
+@pytest.mark.reliability("faults")
 def test_training_killed_then_resumed_reaches_target(tmp_path):
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "run"
@@ -477,6 +480,9 @@ def test_the_residual_is_clipped_to_its_range_on_every_path(leader_action):
     np.testing.assert_array_equal(outs[0][2]["residual"], [[1.0, -1.0]])
 
 
+@pytest.mark.reliability("files")
+@pytest.mark.reliability("resume")
+@pytest.mark.reliability("overwrite")
 def test_run_folders_are_never_overwritten_or_resumed_with_other_settings(tmp_path):
     """A second run into a used out_dir is refused (unless force); --resume refuses other
     settings, naming them, and leaves config.json as it was; damaged checkpoint files are

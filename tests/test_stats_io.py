@@ -81,6 +81,7 @@ def test_round_trip_is_exact(tmp_path):
         assert {"mean", "var", "count", "clip_obs", "epsilon"} <= set(z.files)
 
 
+@pytest.mark.reliability("files")
 def test_pickled_statistics_are_refused(tmp_path):
     (tmp_path / "vecnormalize.pkl").write_bytes(pickle.dumps({"mean": 0}))
     with pytest.raises(ValueError, match="no longer read"):

@@ -30,6 +30,7 @@ def _recipe(tmp_path, **over):
     return str(p)
 
 
+@pytest.mark.reliability("cli")
 def test_bad_grids_fail_before_anything_starts_naming_the_key(tmp_path):
     r = _recipe(tmp_path)
     with pytest.raises(ValueError, match="run tiny__net_arch=5_s0: net_arch must be a list"):
@@ -97,6 +98,7 @@ def test_a_failing_run_is_reported_and_the_sweep_goes_on(tmp_path):
     assert rows[1]["status"] == "trained"
 
 
+@pytest.mark.reliability("faults")
 def test_a_killed_sweep_resumes_without_redoing_finished_runs(tmp_path):
     pytest.importorskip("stable_baselines3")
     r = _recipe(tmp_path, total_steps=1200, checkpoint_every=100, eval_every=100000)
