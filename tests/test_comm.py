@@ -199,10 +199,16 @@ def test_single_env_follower_view_and_bench_link():
     assert dataclasses.asdict(env.unwrapped.config.leader_link)["delay"] == 0.35
 
 
-def test_bench_follower_model_acts_as_its_training_env(tmp_path):
+@pytest.mark.parametrize(
+    "predictor",
+    ['{"horizon": "age"}', '{"horizon": 0.2}, "age_gate": 0.05'],
+    ids=["stamped", "gated"],
+)
+def test_bench_follower_model_acts_as_its_training_env(tmp_path, predictor):
     """A parameter-shared follower residual trained at the bench's step over a delayed link
     on top of the predictor runs in the bench, and its actions equal the training env's on
-    the same states (the bench builds the followers' observations from their link view)."""
+    the same states (the bench builds the followers' observations from their link view);
+    with an age gate, both scale the residual by the gate of the age the follower holds."""
     pytest.importorskip("stable_baselines3")
     from training.config import load_config
     from training.train import load_controller, train
@@ -225,7 +231,7 @@ def test_bench_follower_model_acts_as_its_training_env(tmp_path):
         "val_seeds=[7]",
         f"env={json.dumps({**env, 'leader_link': link})}",
         # a small recovery band, so that the recovery mode acts in these 60 steps
-        'residual={"alpha": 0.5, "predictor": {"horizon": "age"}, "observe_link_age": true, '
+        f'residual={{"alpha": 0.5, "predictor": {predictor}, "observe_link_age": true, '
         '"recovery": {"rho_dev": 0.02, "psi_dev": 0.05}}',
         'algo_kwargs={"n_steps": 100, "batch_size": 100, "n_epochs": 1}',
     ]
@@ -242,6 +248,7 @@ def test_bench_follower_model_acts_as_its_training_env(tmp_path):
     venv = SharedFollowerVecEnv(1, residual_alpha=0.5, reference=ctrl.residual, config=train_cfg)
     obs = venv.reset_to([5])
     meas = Measurement(sc, cfg, [5])
+    gates = []
     for _ in range(60):
         state = venv.venv.full_state()
         s_meas, fview = meas(state)
@@ -252,13 +259,17 @@ def test_bench_follower_model_acts_as_its_training_env(tmp_path):
         r = ctrl.act(obs)
         venv.step_async(r)
         ref = venv._ref  # the reference actions of this step, before stepping
-        fa = np.clip(ref[:, 1:] + 0.5 * r.reshape(1, -1, 2), -1, 1)
+        gate = ctrl.residual.age_gate_factor(meas.age, 0.01)
+        gates.append(float(gate[0]))
+        fa = np.clip(ref[:, 1:] + 0.5 * gate * r.reshape(1, -1, 2), -1, 1)
         np.testing.assert_allclose(a_bench[:, 2:], fa.reshape(1, -1), atol=1e-6)
         np.testing.assert_allclose(a_bench[:, :2], ref[:, 0], atol=1e-12)
         obs, _, dones, _ = venv.step_wait()
         if dones.any():
             break
     assert agent.policy.ctrl.recovery is not None and agent.policy.ctrl.recovering.any()
+    if "age_gate" in predictor:
+        assert gates and min(gates) == 0.0 and max(gates) > 0.0  # the gate closed and opened
 
 
 def test_a_non_finite_row_sends_nothing_and_rollout_passes_the_age():

@@ -319,6 +319,42 @@ def test_shared_followers_tracking_reward_and_the_failure_floor():
     np.testing.assert_allclose(r, expect, rtol=1e-5)
 
 
+def test_the_age_gate_leaves_the_reference_alone_at_the_assumed_delay():
+    """Oracle: at the predictor's assumed delay (fixed 0.2 s link) a gated residual moves
+    nothing (the trajectory is the zero residual's, bit for bit); 0.1 s off it acts in full;
+    the factor is the documented clip((|age - tau| - dt/2) / age_gate, 0, 1)."""
+    pytest.importorskip("stable_baselines3")
+    from baselines.predictor import PredictorConfig
+    from wmrf_env.residual import ResidualConfig
+    from wmrf_env.sb3 import SharedFollowerVecEnv
+
+    res = ResidualConfig(
+        predictor=PredictorConfig(horizon=0.2), observe_link_age=True, age_gate=0.05
+    )
+    got = res.age_gate_factor([0.0, 0.2, 0.205, 0.23, 0.26, 0.1, 0.2 + 1e-12], 0.01)
+    np.testing.assert_allclose(got, [1.0, 0.0, 0.0, 0.5, 1.0, 1.0, 0.0], atol=1e-9)
+    np.testing.assert_array_equal(ResidualConfig().age_gate_factor([0.0, 0.3], 0.01), 1.0)
+    with pytest.raises(ValueError, match="age_gate=0.05 needs observe_link_age"):
+        ResidualConfig(age_gate=0.05)
+    with pytest.raises(ValueError, match="age_gate"):
+        ResidualConfig(observe_link_age=True, age_gate=-1.0)
+
+    def run(delay, push):
+        link = {"delay": [delay, delay]}
+        env = dict(preset="random", leader_action="torque", step_dt=0.01, leader_link=link)
+        shared = SharedFollowerVecEnv(1, residual_alpha=0.5, reference=res, **env)
+        shared.seed(3)
+        obs = [shared.reset()]
+        for k in range(60):  # the held state ages 0, 0.01, ... until the first one arrives
+            a = push if k >= 25 else 0.0
+            obs.append(shared.step(np.full((2, 2), a, np.float32))[0])
+            assert k < 30 or obs[-1][0, -1] == np.float32(delay)  # the observed age
+        return np.array(obs)
+
+    np.testing.assert_array_equal(run(0.2, 1.0), run(0.2, 0.0))
+    assert np.abs(run(0.3, 1.0) - run(0.3, 0.0)).max() > 1e-3
+
+
 def test_train_followers_smoke(tmp_path):
     pytest.importorskip("stable_baselines3")
     from training.config import load_config

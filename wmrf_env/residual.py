@@ -43,7 +43,13 @@ from baselines.mpc import MPCConfig
 from baselines.policy import ReferencePolicy
 from baselines.predictor import PredictorConfig
 from baselines.reference import RecoveryConfig
-from wmrf_env._validation import check_int, check_nonnegative, check_positive, config_field
+from wmrf_env._validation import (
+    check_int,
+    check_nonnegative,
+    check_positive,
+    check_range,
+    config_field,
+)
 from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.interface import OBS_LIMIT
 from wmrf_env.robots.atsmc import ATSMCConfig
@@ -110,6 +116,9 @@ class ResidualConfig:
     #: followers (SharedFollowerVecEnv, the bench): append the age (s) of the leader state
     #: each follower holds over the link (its time stamp) to its observation
     observe_link_age: bool = False
+    #: followers: > 0 scales each follower's residual by the age gate (s), see
+    #: :meth:`age_gate_factor`; 0: no gate. Needs ``observe_link_age``.
+    age_gate: float = 0.0
 
     def __post_init__(self) -> None:
         for name, cls in (("mpc", MPCConfig), ("atsmc", ATSMCConfig)):
@@ -137,6 +146,17 @@ class ResidualConfig:
         check_nonnegative("residual_effort_weight", self.residual_effort_weight)
         check_nonnegative("lateral_integral", self.lateral_integral)
         check_nonnegative("lateral_window", self.lateral_window)
+        check_range("age_gate", self.age_gate, 0.0, 10.0)
+        if self.age_gate > 0 and not self.observe_link_age:
+            raise ValueError(
+                f"age_gate={self.age_gate!r} needs observe_link_age=true: the gate uses the "
+                "age of the leader state each follower holds, which it must then observe"
+            )
+        if self.age_gate > 0 and self.predictor is not None and self.predictor.horizon == "age":
+            raise ValueError(
+                "age_gate needs a predictor with a fixed horizon (the delay it assumes), "
+                "got horizon='age'"
+            )
 
     @property
     def channels(self) -> tuple[str, ...]:
@@ -147,6 +167,21 @@ class ResidualConfig:
     def action_dim(self) -> int:
         """Residual entries per robot (2 per channel)."""
         return 2 * len(self.channels)
+
+    def age_gate_factor(self, age, dt: float) -> np.ndarray:
+        """The followers' residual gate for leader states ``age`` s old (one per formation).
+
+        ``clip((|age - tau| - dt / 2) / age_gate, 0, 1)``, with ``tau`` the delay the
+        reference's predictor assumes (its ``horizon``; 0 without a predictor) and ``dt`` the
+        env step (the link's resolution): 0 where the held state is exactly as old as the
+        reference assumes, so the residual leaves the reference alone there, and 1 once
+        the age is ``age_gate`` s off. All ones when ``age_gate`` is 0.
+        """
+        age = np.asarray(age, dtype=float)
+        if self.age_gate == 0:
+            return np.ones_like(age)
+        tau = 0.0 if self.predictor is None else float(self.predictor.horizon)
+        return np.clip((np.abs(age - tau) - 0.5 * dt) / self.age_gate, 0.0, 1.0)
 
     def reference_policy(
         self, cfg, batch: int, follower_mpc: MPCConfig | None = None

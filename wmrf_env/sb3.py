@@ -159,7 +159,9 @@ class SharedFollowerVecEnv(_Plumbing):
     fields are not used) sets the reference policy: its MPC and ATSMC settings,
     ``compensation`` and the followers' leader ``predictor``; None: the paper's; with its
     ``observe_link_age`` each observation ends with the age (s) of the leader state the
-    follower holds (after the reference action, if any), and with its ``reward="tracking"``
+    follower holds (after the reference action, if any), with its ``age_gate`` > 0 each
+    residual is scaled by :meth:`~wmrf_env.residual.ResidualConfig.age_gate_factor` of that
+    age (the reward's residual term sees the scaled one), and with its ``reward="tracking"``
     the rewards are :func:`follower_tracking_reward` on the followers'
     distances from their slots (a lost formation earns the failure floor for the rest of its
     episode). Infos carry each follower's ``formation_error`` and ``slot_distance`` (m) of
@@ -193,6 +195,9 @@ class SharedFollowerVecEnv(_Plumbing):
             reference if reference is not None and reference.reward == "tracking" else None
         )
         self.B = num_envs
+        #: the ResidualConfig whose age_gate scales the residual (None: no gate)
+        self.gate = reference if reference is not None and reference.age_gate > 0 else None
+        self._gate = np.ones((num_envs, 1, 1))
         if reference is None:
             self.policy = ReferencePolicy(self.venv.config, batch=num_envs)
         else:
@@ -215,8 +220,16 @@ class SharedFollowerVecEnv(_Plumbing):
 
     def _reference(self) -> None:
         self.policy.leader_age = self.venv.task.link_age()
+        self._gate = self._age_gate(self.policy.leader_age)
         acts = self.policy(self.venv.full_state(), self.venv.follower_view())
         self._ref = np.stack([acts[k] for k in self.policy.agents], axis=1)  # (B, 1+n, 2)
+
+    def _age_gate(self, age) -> np.ndarray:
+        """(B, 1, 1): the reference config's age gate on the residual (ones without one)."""
+        if self.gate is None or age is None:
+            return np.ones((self.B, 1, 1))
+        dt = self.venv.config.resolved_step_dt
+        return self.gate.age_gate_factor(age, dt).reshape(self.B, 1, 1)
 
     def _follower_obs(
         self, full_obs: np.ndarray, ref: np.ndarray | None = None, age: np.ndarray | None = None
@@ -251,8 +264,9 @@ class SharedFollowerVecEnv(_Plumbing):
         B, n = self.B, self.n
         ref = self._ref
         fa = self._actions.reshape(B, n, 2).astype(float)
+        gate = self._gate  # of the age the policy observed with this step's reference
         if self.alpha is not None:
-            fa, _ = residual_action(ref[:, 1:], fa, self.alpha)
+            fa, _ = residual_action(ref[:, 1:], fa, self.alpha * gate)
         acts = np.concatenate([ref[:, 0], fa.reshape(B, 2 * n)], axis=1)
         obs, _, term, trunc, info = self.venv.step(acts)
         done_env = term | trunc
@@ -265,7 +279,7 @@ class SharedFollowerVecEnv(_Plumbing):
         dist = slot_distance(fe, self.venv.task.engine.slots)
         if self.tracking is not None:
             res = self._actions.reshape(B, n, 2).astype(float)
-            applied = np.clip(res, -1.0, 1.0) * (1.0 if self.alpha is None else self.alpha)
+            applied = np.clip(res, -1.0, 1.0) * (1.0 if self.alpha is None else self.alpha * gate)
             cfg = self.venv.config
             left = np.where(term, np.maximum(cfg.episode_seconds - t, 0.0), 0.0)
             r = (

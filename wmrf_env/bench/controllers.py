@@ -611,6 +611,7 @@ class FollowerModelAgent(ReferenceAgent):
         self.prev = np.zeros((batch, self.n, 2))
         dim = int(np.prod(ctrl.model.observation_space.shape))
         self.observe_age = res.observe_link_age
+        self.res, self.dt = res, cfg.resolved_step_dt
         want = len(FOLLOWER_OBS) + (0 if self.pure else 2) + self.observe_age
         if dim != want:
             raise ValueError(f"model {options.path}: observation size {dim}, expected {want}")
@@ -629,14 +630,15 @@ class FollowerModelAgent(ReferenceAgent):
         fo = np.clip(fo, -OBS_LIMIT, OBS_LIMIT).astype(np.float32).reshape(B * n, -1)
         if not self.pure:
             fo = np.concatenate([fo, np.clip(a[:, 1:], -1, 1).reshape(B * n, 2)], axis=1)
+        age = np.zeros(B) if self.policy.leader_age is None else self.policy.leader_age
         if self.observe_age:
-            age = np.zeros(B) if self.policy.leader_age is None else self.policy.leader_age
             fo = np.concatenate([fo, np.repeat(age, n)[:, None]], axis=1)
         r = np.asarray(self.ctrl.act(fo.astype(np.float32)), dtype=float).reshape(B, n, 2)
         if self.pure:
             fa = np.clip(r, -1.0, 1.0)
         else:
-            fa, _ = residual_action(a[:, 1:], r, self.alpha)
+            gate = self.res.age_gate_factor(age, self.dt).reshape(B, 1, 1)
+            fa, _ = residual_action(a[:, 1:], r, self.alpha * gate)
         a[:, 1:] = fa
         self.prev = np.clip(fa, -1.0, 1.0)
         return a.reshape(B, -1)
