@@ -30,11 +30,11 @@ from wmrf_env.dynamics import (
     Z,
     check_method,
     initial_robot_state,
-    step_kinematics,
 )
 from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation, wrap_angle
 from wmrf_env.params import RobotParams
 from wmrf_env.robots.atsmc import ATSMCConfig
+from wmrf_env.robots.kinematic import kinematic_substeps
 from wmrf_env.trajectories import Circle, Trajectory
 
 PAPER_DESIRED = PAPER_FORMATION
@@ -184,7 +184,7 @@ def simulate(cfg: ScenarioConfig, *, progress=None) -> SimResult:
             log=inner,
             log_start=k * n_in,
         )
-        fposes = step_kinematics(fposes, cmds, T, d_plant, substeps=cfg.follower_substeps)
+        fposes = kinematic_substeps(fposes, cmds, T, d_plant, substeps=cfg.follower_substeps)
         if progress is not None:
             progress(k + 1, K)
     leader[K] = loop.robot

@@ -106,7 +106,7 @@ def test_extreme_errors_soak_stays_finite_and_bounded():
     ],
 )
 @pytest.mark.parametrize("limit", [None, np.array([12.0, 4.0])])
-def test_scalar_fast_path_equals_batched_numpy_path(cfg, limit):
+def test_compiled_kernel_equals_the_numpy_path(cfg, limit):
     a = ATSMC(P.inertia_diag, cfg)
     rob = initial_robot_state(np.array([11.0, -1.0, 0.4]))
     rng = np.random.default_rng(0)
@@ -129,7 +129,7 @@ def test_scalar_fast_path_equals_batched_numpy_path(cfg, limit):
                 actuator_limit=limit,
                 log=logs[i],
                 log_start=k * n,
-                scalar_fast_path=fast,
+                compiled=fast,
             )
     # Same arithmetic; numpy may fuse a multiply-add differently, so allow a few ulps.
     np.testing.assert_allclose(loops[0].robot, loops[1].robot, rtol=1e-12, atol=1e-12)
@@ -206,6 +206,6 @@ def test_a_state_that_overflows_mid_period_ends_non_finite_instead_of_raising():
         a,
         P,
         ConstantDisturbance(np.zeros(2)),
-        scalar_fast_path=False,
+        compiled=False,
     )
     np.testing.assert_allclose(fine.robot, slow.robot, rtol=0, atol=1e-12)

@@ -4,8 +4,39 @@ from __future__ import annotations
 
 import numpy as np
 
-from wmrf_env.dynamics import POSE, VEL, XV, step_kinematics
+from wmrf_env.dynamics import POSE, VEL, XV, Method, step_kinematics
+from wmrf_env.robots import _kernels
 from wmrf_env.robots.base import ActionScale, RobotModel, RobotStep, StepContext
+
+
+def kinematic_substeps(
+    pose: np.ndarray,
+    vel: np.ndarray,
+    dt: float,
+    d,
+    *,
+    substeps: int = 1,
+    method: Method = "rk4",
+    compiled: bool = True,
+) -> np.ndarray:
+    """:func:`wmrf_env.dynamics.step_kinematics` (eq. (2), ``[v, omega]`` held over ``dt``).
+
+    With ``compiled`` (and the kernels enabled) RK4 runs in
+    :func:`~wmrf_env.robots._kernels.kinematic_kernel`: the same arithmetic, one call for
+    every robot of the batch; ``step_kinematics`` is the numpy reference.
+    """
+    if not (compiled and _kernels.ENABLED and method == "rk4"):
+        return step_kinematics(pose, vel, dt, d, substeps=substeps, method=method)
+    pose = np.asarray(pose, dtype=float)
+    shape = np.broadcast_shapes(pose.shape[:-1], np.shape(vel)[:-1], np.shape(d))
+    out = np.array(np.broadcast_to(pose, shape + (3,)), dtype=float, order="C")
+    v = np.array(np.broadcast_to(vel, shape + (2,)), dtype=float, order="C")
+    dd = np.array(np.broadcast_to(d, shape), dtype=float, order="C")
+    M = int(np.prod(shape, dtype=int))
+    _kernels.kinematic_kernel(
+        out.reshape(M, 3), v.reshape(M, 2), float(dt), dd.reshape(M), int(substeps)
+    )
+    return out
 
 
 class KinematicRobot(RobotModel):
@@ -32,7 +63,7 @@ class KinematicRobot(RobotModel):
             raise ValueError("a kinematic robot has no torque input for a torque offset")
         dt = ctx.dt
         new = robot.copy()
-        new[..., POSE] = step_kinematics(
+        new[..., POSE] = kinematic_substeps(
             robot[..., POSE],
             command,
             dt,

@@ -16,10 +16,16 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from wmrf_env.disturbances import Disturbance, split_disturbance
+from wmrf_env.disturbances import (
+    CoulombViscous,
+    Disturbance,
+    ScaledDisturbance,
+    SumDisturbance,
+    split_disturbance,
+)
 from wmrf_env.dynamics import VEL, Method, Z, step_robot
 from wmrf_env.params import PlantParams
-from wmrf_env.robots._scalar_loop import leader_period_scalar
+from wmrf_env.robots import _kernels
 from wmrf_env.robots.atsmc import ATSMC, ATSMCState
 
 
@@ -74,7 +80,7 @@ def leader_period(
     actuator_limit: np.ndarray | None = None,
     log: Mapping[str, LogSink] | None = None,
     log_start: int = 0,
-    scalar_fast_path: bool = True,
+    compiled: bool = True,
 ) -> LeaderLoopState:
     """Run the ATSMC inner loop over one period ``[t0, t0 + T)``, batched.
 
@@ -84,8 +90,10 @@ def leader_period(
     ATSMC config then still applies. ``actuator_limit`` (N, per channel) is the plant's: the
     applied torque is clipped at it whatever the ATSMC knows (``None``: no limit). ``log``
     arrays of shape ``(n_total, ..., 2)`` receive inner-step records at rows
-    ``log_start ...``. An unbatched robot with a time-only disturbance takes a scalar fast
-    path with the same arithmetic (``scalar_fast_path``).
+    ``log_start ...``. With ``compiled`` (and the kernels enabled, see
+    :mod:`wmrf_env.robots._kernels`), RK4 and a disturbance that
+    :func:`compile_disturbance` accepts, the period runs in the compiled kernel, the same
+    arithmetic in the same order as the numpy loop below, which stays the reference.
     """
     dt = atsmc.config.dt
     n = inner_steps(T, dt)
@@ -96,34 +104,15 @@ def leader_period(
     tau = (np.arange(n) * dt).reshape((n,) + (1,) * (np.ndim(vd_prev)))
     slope, vd_all = ramp(vd_prev, vd_new, T, tau)  # eq. (20); slope = z''_d
     zd_all = z_d0 + vd_prev * tau + 0.5 * slope * tau * tau
-    d_time, d_vel = split_disturbance(disturbance)
     t_all = t0 + tau[..., 0]
+    parts = compile_disturbance(disturbance) if compiled and _kernels.ENABLED else None
+    if parts is not None and method == "rk4" and np.all(np.isfinite(robot)):
+        return _compiled_period(
+            loop, vd_new, T, n, slope, vd_all, t_all, atsmc, plant, parts,
+            torque_offset, actuator_limit, log, log_start,
+        )  # fmt: skip
+    d_time, d_vel = split_disturbance(disturbance)
     F_time = None if d_time is None else d_time(t_all, vd_all)
-    fast = scalar_fast_path and robot.ndim == 1 and d_vel is None and method == "rk4"
-    if fast and not np.all(np.isfinite(robot)):
-        fast = False  # a state that left the floats: the numpy path carries NaN/inf along
-    if fast:
-        assert F_time is not None  # no velocity-dependent part: all of it is time-only
-        try:  # the same arithmetic on Python floats (numpy overhead dominates 2-vectors)
-            r, E, F_hat = leader_period_scalar(
-                robot,
-                ctrl.E,
-                ctrl.F_hat,
-                vd_all,
-                zd_all,
-                slope,
-                F_time,
-                atsmc,
-                plant,
-                torque_offset,
-                actuator_limit,
-                log,
-                log_start,
-            )
-            z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
-            return LeaderLoopState(r, ATSMCState(E, F_hat), z_end, np.array(vd_new, dtype=float))
-        except (ValueError, OverflowError):  # math.cos(inf) raises where numpy gives NaN
-            pass
     for j in range(n):
         vd = vd_all[j]
         z = robot[..., Z]
@@ -155,3 +144,110 @@ def leader_period(
         robot = step_robot(robot, u, F, dt, plant, method=method)
     z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
     return LeaderLoopState(robot, ctrl, z_end, np.array(vd_new, dtype=float, copy=True))
+
+
+class CompiledDisturbance(NamedTuple):
+    """A disturbance as the kernel evaluates it: ``(time + coulomb_viscous) * scale``.
+
+    ``time`` (time-only terms, evaluated by their own classes for all inner times of a period
+    at once) and ``coulomb_viscous`` may each be None; ``scale`` is None (1) or the batch scale
+    of a :class:`~wmrf_env.disturbances.ScaledDisturbance`.
+    """
+
+    time: Disturbance | None
+    coulomb_viscous: CoulombViscous | None
+    scale: np.ndarray | None
+
+
+def compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
+    """``dist`` in the kernel's form, or None where the kernel cannot evaluate it exactly.
+
+    Accepted: any time-only disturbance; a :class:`~wmrf_env.disturbances.CoulombViscous`
+    term after time-only ones (a sum, the layout of
+    :func:`~wmrf_env.disturbances.sample_disturbance`); and either inside one
+    :class:`~wmrf_env.disturbances.ScaledDisturbance`. The kernel keeps the classes' order of
+    operations (``((t_1 + t_2 + ...) + cv) * scale``).
+    """
+    scale = None
+    if isinstance(dist, ScaledDisturbance):
+        if not dist.velocity_dependent:
+            return CompiledDisturbance(dist, None, None)
+        scale = dist.scale
+        dist = dist.inner
+    if not dist.velocity_dependent:
+        return CompiledDisturbance(dist, None, scale)
+    if isinstance(dist, CoulombViscous):
+        return CompiledDisturbance(None, dist, scale)
+    if isinstance(dist, SumDisturbance):
+        *head, last = dist.terms
+        if isinstance(last, CoulombViscous) and not any(t.velocity_dependent for t in head):
+            time = None if not head else head[0] if len(head) == 1 else SumDisturbance(tuple(head))
+            return CompiledDisturbance(time, last, scale)
+    return None
+
+
+_NO_LOG = np.empty((0, 0, 2))
+
+
+def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
+    """``a`` broadcast to ``shape`` as a writable C-contiguous float64 array (one kernel type)."""
+    out = np.asarray(a, dtype=float)
+    if out.shape == shape and out.flags.c_contiguous and out.flags.writeable:
+        return out
+    return np.array(np.broadcast_to(out, shape), dtype=float, order="C")
+
+
+def _compiled_period(
+    loop, vd_new, T, n, slope, vd_all, t_all, atsmc, plant, parts,
+    torque_offset, actuator_limit, log, log_start,
+) -> LeaderLoopState:  # fmt: skip
+    """:func:`leader_period` by :func:`~wmrf_env.robots._kernels.leader_period_kernel`."""
+    robot0, ctrl, z_d0, vd_prev = loop
+    batch = robot0.shape[:-1]
+    B = int(np.prod(batch, dtype=int))
+    rows = lambda a, w: _c_array(a, batch + (w,)).reshape(B, w)
+    robot = rows(robot0, 6).copy()
+    E = rows(ctrl.E, 2).copy()
+    F_hat = rows(ctrl.F_hat, 2).copy()
+    cfg = atsmc.config
+    umax = np.full(2, np.inf) if atsmc.u_max is None else np.array(atsmc.u_max, float)
+    lim = np.inf if actuator_limit is None else actuator_limit
+    off = np.zeros((1, 2)) if torque_offset is None else rows(torque_offset, 2)
+    pd = _c_array(plant.d, batch).reshape(B)
+    if parts.time is None:
+        F_time = np.zeros((n, B, 2))
+    else:
+        F_time = _c_array(parts.time(t_all, vd_all), (n,) + batch + (2,)).reshape(n, B, 2)
+    cv = np.ones((B, 5))
+    if parts.coulomb_viscous is not None:
+        c = parts.coulomb_viscous
+        cv[:, 0:2] = rows(c.coulomb, 2)
+        cv[:, 2:4] = rows(c.viscous, 2)
+        if parts.scale is not None:
+            cv[:, 4] = np.broadcast_to(parts.scale, batch).reshape(B)
+    logs, on = [], np.zeros(7, dtype=np.bool_)
+    for i, key in enumerate(_kernels.LOG_KEYS):
+        sink = None if log is None else log.get(key)
+        if isinstance(sink, np.ndarray):
+            view = sink[log_start : log_start + n]
+            if view.flags.c_contiguous and view.size == n * B * 2 and view.dtype == float:
+                logs.append(view.reshape(n, B, 2))
+                on[i] = True
+                continue
+            raise ValueError(f"log[{key!r}] must be a C-contiguous float array of rows (n, ..., 2)")
+        logs.append(_NO_LOG)
+    _kernels.leader_period_kernel(
+        robot, E, F_hat, rows(z_d0, 2), rows(vd_prev, 2), rows(slope, 2), n, cfg.dt,
+        _kernels.gains_array(atsmc), float(cfg.boundary_layer), bool(cfg.adaptation),
+        _kernels.AW_MODES[cfg.anti_windup], umax, atsmc.u_max is not None,
+        off, torque_offset is not None, rows(lim, 2), pd, rows(plant.inertia_diag, 2),
+        F_time, cv, float(parts.coulomb_viscous.v_eps) if parts.coulomb_viscous else 1.0,
+        parts.coulomb_viscous is not None, tuple(logs), on,
+    )  # fmt: skip
+    z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
+    return LeaderLoopState(
+        robot.reshape(batch + (6,)),
+        ATSMCState(E.reshape(batch + (2,)), F_hat.reshape(batch + (2,))),
+        z_end,
+        np.array(vd_new, dtype=float),
+    )

@@ -12,7 +12,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from wmrf_env.disturbances import Disturbance
 from wmrf_env.dynamics import Z
 from wmrf_env.robots.atsmc import ATSMC, ATSMCState
 from wmrf_env.robots.base import (
@@ -21,7 +20,6 @@ from wmrf_env.robots.base import (
     RobotSettings,
     RobotStep,
     StepContext,
-    plant_row,
 )
 from wmrf_env.robots.velocity_loop import LeaderLoopState, LogSink, inner_steps, leader_period
 
@@ -82,31 +80,10 @@ class VelocityTrackedRobot(RobotModel):
         t, dt, plant, disturbance, torque_offset = ctx
         n_in = inner_steps(dt, self.settings.loop.dt)
         batch = robot.shape[:-1]
-        single = batch == (1,)  # one robot: the scalar fast path of leader_period
-        log_shape = (n_in,) + (() if single else batch) + (2,)
+        log_shape = (n_in,) + batch + (2,)
         u_log, F_log = np.empty(log_shape), np.empty(log_shape)
         log: dict[str, LogSink] = {"u": u_log, "F_bar": F_log}
         log.update({k: _NullRows() for k in ("u_raw", "s", "F_hat", "vel", "vd")})
-        if single:
-            ctrl = ATSMCState(aux.E[0], aux.F_hat[0])
-            loop = LeaderLoopState(robot[0], ctrl, aux.z_d[0], aux.vd_prev[0])
-            out = leader_period(
-                loop,
-                command[0],
-                t[0],
-                dt,
-                self.loop,
-                plant_row(plant, 0),
-                _Row(disturbance, 0),
-                torque_offset=None if torque_offset is None else torque_offset[0],
-                actuator_limit=self.limit,
-                log=log,
-            )
-            new_robot = out.robot[None]
-            new_aux = TrackerState(
-                out.ctrl.E[None], out.ctrl.F_hat[None], out.z_d[None], out.vd_prev[None]
-            )
-            return RobotStep(new_robot, new_aux, u_log.mean(0)[None], F_log.mean(0)[None])
         loop = LeaderLoopState(robot, ATSMCState(aux.E, aux.F_hat), aux.z_d, aux.vd_prev)
         out = leader_period(
             loop,
@@ -129,20 +106,3 @@ class _NullRows:
 
     def __setitem__(self, key, value) -> None:
         pass
-
-
-class _Row(Disturbance):
-    """Row ``i`` of a batched disturbance, for the unbatched fast path."""
-
-    def __init__(self, inner: Disturbance, i: int) -> None:
-        self.inner, self.i = inner, i
-        self.velocity_dependent = inner.velocity_dependent
-
-    def __call__(self, t, vel):
-        t = np.asarray(t, dtype=float)
-        v = np.asarray(vel, dtype=float)
-        batch_vel = np.broadcast_to(v[..., None, :], v.shape[:-1] + (1, 2))
-        out = self.inner(t[..., None], batch_vel)
-        if out.shape[-2] == 1:
-            return out[..., 0, :]
-        return out[..., self.i, :]

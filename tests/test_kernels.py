@@ -1,0 +1,180 @@
+"""The compiled kernels (wmrf_env.robots._kernels) against the numpy reference paths.
+
+Oracle: the same closed loops with the kernels switched off (``_kernels.ENABLED = False``
+makes every caller take its numpy path); trajectories must agree within 1e-12 (m, rad) and
+the observations, rewards and terminations of the envs exactly where nothing chatters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from baselines.scenario import paper_scenario, simulate
+from wmrf_env.disturbances import (
+    ConstantDisturbance,
+    CoulombViscous,
+    GaussianBumps,
+    PaperDisturbance,
+    ScaledDisturbance,
+    SinusoidDisturbance,
+    SumDisturbance,
+)
+from wmrf_env.dynamics import initial_robot_state
+from wmrf_env.params import RobotParams
+from wmrf_env.robots import _kernels
+from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
+from wmrf_env.robots.base import PlantArrays
+from wmrf_env.robots.kinematic import kinematic_substeps
+from wmrf_env.robots.velocity_loop import (
+    INNER_LOG_KEYS,
+    LeaderLoopState,
+    compile_disturbance,
+    leader_period,
+)
+from wmrf_env.vector import FormationVectorEnv
+
+pytestmark = pytest.mark.skipif(not _kernels.ENABLED, reason="kernels off (numba or env var)")
+P = RobotParams()
+
+
+def _both(monkeypatch, fn):
+    """``fn()`` with the kernels on, then off."""
+    on = fn()
+    monkeypatch.setattr(_kernels, "ENABLED", False)
+    off = fn()
+    monkeypatch.setattr(_kernels, "ENABLED", True)
+    return on, off
+
+
+@pytest.mark.parametrize("compensation", [True, False])
+def test_the_paper_run_is_the_numpy_run(monkeypatch, compensation):
+    """The 40 s paper scenario (1 ms ATSMC, 1,200 QPs, kinematic followers): every logged
+    trajectory within 1e-12 m / rad, the inner torques within 1e-12 relative."""
+    cfg = paper_scenario(compensation)
+    a, b = _both(monkeypatch, lambda: simulate(cfg))
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, dict):
+            arrays = [k for k in x if isinstance(x[k], np.ndarray)]
+            for k in arrays:
+                np.testing.assert_allclose(x[k], y[k], rtol=1e-12, atol=1e-12, err_msg=k)
+            assert f.name != "inner" or set(arrays) == set(INNER_LOG_KEYS)
+        elif isinstance(x, np.ndarray) and x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12, err_msg=f.name)
+
+
+def _rollout(kw, steps=150, seed=3):
+    env = FormationVectorEnv(4, **kw)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(0)
+    out = [obs]
+    for _ in range(steps):
+        act = rng.uniform(-1, 1, env.action_space.shape)
+        obs, rew, term, trunc, _ = env.step(act)
+        out += [obs, rew, term, trunc]
+    return out
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(preset="random", episode_seconds=6.0),  # velocity-tracked leader, random bumps
+        dict(  # Coulomb/viscous friction inside the engine's ScaledDisturbance
+            preset="random",
+            episode_seconds=6.0,
+            disturbance_ranges={"coulomb": (1.0, 3.0), "viscous": (0.5, 2.0)},
+            param_randomization=0.3,
+        ),
+        dict(preset="paper", episode_seconds=3.0, leader_action="velocity"),
+    ],
+    ids=["random", "coulomb_viscous_mismatch", "paper"],
+)
+def test_batched_envs_step_as_on_the_numpy_path(monkeypatch, kw):
+    a, b = _both(monkeypatch, lambda: _rollout(kw))
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        ATSMCConfig(),
+        ATSMCConfig(boundary_layer=0.05, u_max=(15.0, 15.0), anti_windup="conditional"),
+        ATSMCConfig(u_max=(15.0, 15.0), anti_windup="projection", F_hat_max=(5.0, 5.0)),
+        ATSMCConfig(adaptation=False, dt=1e-2),
+    ],
+)
+def test_a_batched_period_with_every_option_is_the_numpy_period(monkeypatch, cfg):
+    """B = 5 robots with their own plants (d, inertia), torque offsets, an actuator limit
+    and a scaled sum of every disturbance class, over 20 periods: state and every log."""
+    rng = np.random.default_rng(1)
+    B, K = 5, 20
+    n = int(round(0.1 / cfg.dt))
+    a = ATSMC(P.inertia_diag, cfg)
+    k = (B, 2, 2)
+    dist = ScaledDisturbance(
+        SumDisturbance(
+            (
+                ConstantDisturbance(rng.uniform(-1, 1, (B, 2))),
+                SinusoidDisturbance(
+                    rng.uniform(0, 1, k), rng.uniform(0, 3, k), rng.uniform(size=k)
+                ),
+                GaussianBumps(rng.uniform(5, 20, k), rng.uniform(0, 2, k), rng.uniform(0.2, 1, k)),
+                CoulombViscous(rng.uniform(1, 3, (B, 2)), rng.uniform(0.5, 2, (B, 2))),
+            )
+        ),
+        np.array([1.0, 0.0, 1.0, 1.0, 0.5]),
+    )
+    assert compile_disturbance(dist) is not None
+    inertia = P.inertia_diag * rng.uniform(0.7, 1.3, (B, 2))
+    plant = PlantArrays(inertia, rng.uniform(0.05, 0.2, B))
+    rob = initial_robot_state(rng.uniform(-1, 1, (B, 3)))
+
+    def run():
+        loop = LeaderLoopState(rob, a.initial_state((B,)), rob[:, [3, 2]].copy(), np.zeros((B, 2)))
+        log = {key: np.zeros((K * n, B, 2)) for key in INNER_LOG_KEYS}
+        g = np.random.default_rng(2)
+        for j in range(K):
+            loop = leader_period(
+                loop,
+                g.uniform(0, 2, (B, 2)),
+                0.1 * j,
+                0.1,
+                a,
+                plant,
+                dist,
+                torque_offset=g.uniform(-2, 2, (B, 2)),
+                actuator_limit=np.array([12.0, 4.0]),
+                log=log,
+                log_start=j * n,
+            )
+        return loop, log
+
+    (la, ga), (lb, gb) = _both(monkeypatch, run)
+    np.testing.assert_allclose(la.robot, lb.robot, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(la.ctrl.E, lb.ctrl.E, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(la.ctrl.F_hat, lb.ctrl.F_hat, rtol=1e-12, atol=1e-12)
+    for key in INNER_LOG_KEYS:
+        np.testing.assert_allclose(ga[key], gb[key], rtol=1e-12, atol=1e-12, err_msg=key)
+
+
+def test_disturbances_the_kernel_cannot_evaluate_take_the_numpy_path():
+    cv = CoulombViscous(np.ones(2), np.ones(2))
+    assert compile_disturbance(PaperDisturbance()).coulomb_viscous is None
+    assert compile_disturbance(cv).time is None
+    assert compile_disturbance(SumDisturbance((PaperDisturbance(), cv))).coulomb_viscous is cv
+    assert compile_disturbance(SumDisturbance((cv, PaperDisturbance()))) is None  # cv first
+    assert compile_disturbance(SumDisturbance((cv, cv))) is None
+
+
+def test_the_kinematic_kernel_is_bit_exact(monkeypatch):
+    rng = np.random.default_rng(4)
+    pose = rng.uniform(-3, 3, (6, 2, 3))
+    vel = rng.uniform(-2, 2, (6, 2, 2))
+    d = rng.uniform(0, 0.3, (6, 2))
+    a, b = _both(monkeypatch, lambda: kinematic_substeps(pose, vel, 0.1, d, substeps=10))
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == pose.shape

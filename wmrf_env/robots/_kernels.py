@@ -1,0 +1,243 @@
+"""Compiled (numba) kernels of the inner loops, fused over a batch.
+
+* :func:`leader_period_kernel`: the velocity-tracked robot's period, ``n`` inner steps of the
+  ATSMC (24)-(27) with every option of :class:`~wmrf_env.robots.atsmc.ATSMCConfig` and the
+  RK4 step of (2)+(22) (:func:`wmrf_env.dynamics.step_robot`), for B robots in one call;
+* :func:`kinematic_kernel`: RK4 substeps of eq. (2) with the velocities held
+  (:func:`wmrf_env.dynamics.step_kinematics`).
+
+They run the same arithmetic, in the same order, as the numpy functions named above, which
+stay the readable reference; ``tests/test_kernels.py`` compares them. The disturbance enters
+as parameter arrays (see :func:`wmrf_env.robots.velocity_loop.compile_disturbance`): the
+time-only part of the disturbance, evaluated by its own classes for all inner times of the
+period at once, and an optional Coulomb/viscous term ``c tanh(v / v_eps) + b v`` evaluated
+inside the kernel at each inner step, with the batch scale of a
+:class:`~wmrf_env.disturbances.ScaledDisturbance`.
+
+``WMRF_KERNELS=0`` in the environment (read at import) turns the kernels off: every caller
+then takes its numpy path. Without numba installed the same happens.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:  # numba is a core dependency; the numpy paths remain for platforms without it
+    import numba
+
+    _HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _HAVE_NUMBA = False
+
+#: whether the compiled kernels are used (numba importable and not WMRF_KERNELS=0)
+ENABLED = _HAVE_NUMBA and os.environ.get("WMRF_KERNELS", "1") != "0"
+
+#: anti-windup modes of the kernel, by ATSMCConfig.anti_windup
+AW_MODES = {"none": 0, "projection": 1, "conditional": 2}
+#: the log keys of velocity_loop.INNER_LOG_KEYS, in the kernel's order
+LOG_KEYS = ("u", "u_raw", "s", "F_hat", "F_bar", "vel", "vd")
+
+
+def _jit(fn):
+    if not _HAVE_NUMBA:
+        return fn
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+@_jit
+def _sgn(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else (x if x != x else 0.0))
+
+
+@_jit
+def _clip(x, lo, hi):  # NaN passes through, as np.clip
+    return lo if x < lo else (hi if x > hi else x)
+
+
+@_jit
+def leader_period_kernel(
+    robot,  # (B, 6) in/out
+    E,  # (B, 2) in/out
+    F_hat,  # (B, 2) in/out
+    z_d0,  # (B, 2)
+    vd_prev,  # (B, 2)
+    slope,  # (B, 2) eq. (20)'s z''_d
+    n,
+    dt,
+    gains,  # (8, 2): gamma, N, K_w, K_v, D, D N, F_hat_max, mu
+    phi,
+    adapt,
+    aw,
+    umax,  # (2,), inf where none
+    has_umax,
+    offset,  # (B, 2); used when has_off
+    has_off,
+    alim,  # (B, 2); inf where none
+    pd,  # (B,)
+    P,  # (B, 2) plant inertia diagonal
+    F_time,  # (n, B, 2) time-only disturbance
+    cv,  # (B, 5): coulomb (2), viscous (2), scale; used when has_cv
+    cv_eps,
+    has_cv,
+    logs,  # 7 arrays (n, B, 2) in LOG_KEYS order, written where log_on[i]
+    log_on,  # (7,) bools
+):
+    B = robot.shape[0]
+    h = dt
+    g0, g1 = gains[0, 0], gains[0, 1]
+    N0, N1 = gains[1, 0], gains[1, 1]
+    Kw0, Kw1 = gains[2, 0], gains[2, 1]
+    Kv0, Kv1 = gains[3, 0], gains[3, 1]
+    D0, D1 = gains[4, 0], gains[4, 1]
+    DN0, DN1 = gains[5, 0], gains[5, 1]
+    fm0, fm1 = gains[6, 0], gains[6, 1]
+    um0, um1 = umax[0], umax[1]
+    mu0, mu1 = gains[7, 0], gains[7, 1]
+    for b in range(B):
+        x, y, th, xv, v, w = (
+            robot[b, 0],
+            robot[b, 1],
+            robot[b, 2],
+            robot[b, 3],
+            robot[b, 4],
+            robot[b, 5],
+        )
+        E0, E1 = E[b, 0], E[b, 1]
+        Fh0, Fh1 = F_hat[b, 0], F_hat[b, 1]
+        zdd0, zdd1 = slope[b, 0], slope[b, 1]
+        p0, p1 = vd_prev[b, 0], vd_prev[b, 1]
+        z0, z1 = z_d0[b, 0], z_d0[b, 1]
+        pdb = pd[b]
+        P0, P1 = P[b, 0], P[b, 1]
+        for j in range(n):
+            tau = j * dt
+            vd0 = p0 + zdd0 * tau  # eq. (20)
+            vd1 = p1 + zdd1 * tau
+            zd0 = z0 + p0 * tau + 0.5 * zdd0 * tau * tau
+            zd1 = z1 + p1 * tau + 0.5 * zdd1 * tau * tau
+            e0 = xv - zd0
+            e1 = th - zd1
+            ed0 = v - vd0
+            ed1 = w - vd1
+            Ed0 = _sgn(e0) * abs(e0) ** g0  # eq. (24)
+            Ed1 = _sgn(e1) * abs(e1) ** g1
+            s0 = ed0 + N0 * E0
+            s1 = ed1 + N1 * E1
+            if phi > 0.0:
+                sw0 = _clip(s0 / phi, -1.0, 1.0)
+                sw1 = _clip(s1 / phi, -1.0, 1.0)
+            else:
+                sw0, sw1 = _sgn(s0), _sgn(s1)
+            ur0 = -Kw0 * s0 - Kv0 * sw0 + D0 * zdd0 - DN0 * Ed0 + Fh0  # eq. (26)
+            ur1 = -Kw1 * s1 - Kv1 * sw1 + D1 * zdd1 - DN1 * Ed1 + Fh1
+            if has_umax:
+                u0 = _clip(ur0, -um0, um0)
+                u1 = _clip(ur1, -um1, um1)
+            else:
+                u0, u1 = ur0, ur1
+            sat0 = u0 != ur0
+            sat1 = u1 != ur1
+            E0 = E0 + dt * Ed0
+            E1 = E1 + dt * Ed1
+            if adapt:
+                dF0 = -dt * mu0 * s0  # eq. (27)
+                dF1 = -dt * mu1 * s1
+                if aw == 2:  # conditional integration
+                    dF0 = 0.0 if sat0 else dF0
+                    dF1 = 0.0 if sat1 else dF1
+                Fh0 = Fh0 + dF0
+                Fh1 = Fh1 + dF1
+                if aw == 1:  # projection
+                    Fh0 = _clip(Fh0, -fm0, fm0)
+                    Fh1 = _clip(Fh1, -fm1, fm1)
+            if has_off:
+                u0 = u0 + offset[b, 0]
+                u1 = u1 + offset[b, 1]
+                if has_umax:
+                    u0 = _clip(u0, -um0, um0)
+                    u1 = _clip(u1, -um1, um1)
+            u0 = _clip(u0, -alim[b, 0], alim[b, 0])
+            u1 = _clip(u1, -alim[b, 1], alim[b, 1])
+            F0, F1 = F_time[j, b, 0], F_time[j, b, 1]
+            if has_cv:  # (time part + Coulomb/viscous) * scale, as SumDisturbance orders it
+                F0 = (F0 + (cv[b, 0] * math.tanh(v / cv_eps) + cv[b, 2] * v)) * cv[b, 4]
+                F1 = (F1 + (cv[b, 1] * math.tanh(w / cv_eps) + cv[b, 3] * w)) * cv[b, 4]
+            if log_on[0]:
+                logs[0][j, b, 0], logs[0][j, b, 1] = u0, u1
+            if log_on[1]:
+                logs[1][j, b, 0], logs[1][j, b, 1] = ur0, ur1
+            if log_on[2]:
+                logs[2][j, b, 0], logs[2][j, b, 1] = s0, s1
+            if log_on[3]:
+                logs[3][j, b, 0], logs[3][j, b, 1] = Fh0, Fh1
+            if log_on[4]:
+                logs[4][j, b, 0], logs[4][j, b, 1] = F0, F1
+            if log_on[5]:
+                logs[5][j, b, 0], logs[5][j, b, 1] = v, w
+            if log_on[6]:
+                logs[6][j, b, 0], logs[6][j, b, 1] = vd0, vd1
+            # RK4 of (2)+(22) with u, F held (dynamics.step_robot, method="rk4")
+            a0 = (u0 - F0) / P0
+            a1 = (u1 - F1) / P1
+            vm = v + (0.5 * h) * a0
+            wm = w + (0.5 * h) * a1
+            v1 = v + h * a0
+            w1 = w + h * a1
+            c, s = math.cos(th), math.sin(th)
+            dw = pdb * w
+            k1x, k1y, k1t = v * c - dw * s, v * s + dw * c, w
+            th2 = th + (0.5 * h) * k1t
+            c, s = math.cos(th2), math.sin(th2)
+            dw = pdb * wm
+            k2x, k2y, k2t = vm * c - dw * s, vm * s + dw * c, wm
+            th3 = th + (0.5 * h) * k2t
+            c, s = math.cos(th3), math.sin(th3)
+            k3x, k3y, k3t = vm * c - dw * s, vm * s + dw * c, wm
+            th4 = th + h * k3t
+            c, s = math.cos(th4), math.sin(th4)
+            dw = pdb * w1
+            k4x, k4y, k4t = v1 * c - dw * s, v1 * s + dw * c, w1
+            x = x + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+            y = y + (h / 6.0) * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+            th = th + (h / 6.0) * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+            xv = xv + h * v + (0.5 * h * h) * a0
+            v, w = v1, w1
+        robot[b, 0], robot[b, 1], robot[b, 2] = x, y, th
+        robot[b, 3], robot[b, 4], robot[b, 5] = xv, v, w
+        E[b, 0], E[b, 1] = E0, E1
+        F_hat[b, 0], F_hat[b, 1] = Fh0, Fh1
+
+
+@_jit
+def kinematic_kernel(pose, vel, dt, d, substeps):
+    """RK4 substeps of eq. (2) in place: ``pose`` (M, 3), ``vel`` (M, 2), ``d`` (M,)."""
+    M = pose.shape[0]
+    h = dt / substeps
+    for m in range(M):
+        x, y, th = pose[m, 0], pose[m, 1], pose[m, 2]
+        v, w = vel[m, 0], vel[m, 1]
+        dw = d[m] * w
+        for _ in range(substeps):
+            c, s = math.cos(th), math.sin(th)
+            k1x, k1y = v * c - dw * s, v * s + dw * c
+            th2 = th + 0.5 * h * w
+            c, s = math.cos(th2), math.sin(th2)
+            k2x, k2y = v * c - dw * s, v * s + dw * c
+            k3x, k3y = k2x, k2y  # the stage-3 pose has the stage-2 heading (k2's theta' = w)
+            th4 = th + h * w
+            c, s = math.cos(th4), math.sin(th4)
+            k4x, k4y = v * c - dw * s, v * s + dw * c
+            x = x + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+            y = y + (h / 6.0) * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+            th = th + (h / 6.0) * (w + 2.0 * w + 2.0 * w + w)
+        pose[m, 0], pose[m, 1], pose[m, 2] = x, y, th
+
+
+def gains_array(atsmc) -> np.ndarray:
+    """The ATSMC's gains as the kernel's (8, 2) array (gamma, N, K_w, K_v, D, DN, F_hat_max, mu)."""
+    c = atsmc.config
+    rows = (c.gamma, c.N, c.K_w, c.K_v, atsmc.D, atsmc.DN, c.F_hat_max, c.mu)
+    return np.array([np.broadcast_to(np.asarray(r, dtype=float), (2,)) for r in rows])
