@@ -63,6 +63,8 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
+from baselines._mpc_kernels import condense_qp
+from wmrf_env import _compiled
 from wmrf_env._validation import (
     as_spd_matrix,
     check_int,
@@ -737,13 +739,23 @@ class BatchedMPC:
         The free response is ``Lam xbar + Gam`` (Q, 3Np).
         """
         cfg, nz, A = self.config, self.nz, self.A
-        Lam, Psi, Gam = self.condense(p.A_T, p.B_T, p.w_T)
         xbar = np.concatenate([p.x_err, p.u_prev], axis=-1)
-        free = (Lam @ xbar[..., None])[..., 0] + Gam  # Y_ref = 0: the references are zero errors
-        QPsi = self._Qbar @ Psi if self._qdiag is None else self._qdiag[:, None] * Psi
-        PsiT = np.ascontiguousarray(Psi.transpose(0, 2, 1))
-        Hz = 2.0 * (PsiT @ QPsi + self._Rbar)
-        gz = 2.0 * (QPsi.transpose(0, 2, 1) @ free[..., None])[..., 0]
+        if _compiled.ENABLED and self._qdiag is not None:  # the same sums, compiled
+            Q, ny = self.Q, 3 * cfg.Np
+            Psi, free = np.empty((Q, ny, nz)), np.empty((Q, ny))
+            Hz, gz = np.empty((Q, nz, nz)), np.empty((Q, nz))
+            f64 = lambda a: np.ascontiguousarray(a, dtype=float)
+            condense_qp(
+                f64(p.A_T), f64(p.B_T), f64(p.w_T), xbar, cfg.Np, cfg.Nc, self._qdiag,
+                self._Rbar, Psi, free, Hz, gz,
+            )  # fmt: skip
+        else:
+            Lam, Psi, Gam = self.condense(p.A_T, p.B_T, p.w_T)
+            free = (Lam @ xbar[..., None])[..., 0] + Gam  # Y_ref = 0: references are zero errors
+            QPsi = self._Qbar @ Psi if self._qdiag is None else self._qdiag[:, None] * Psi
+            PsiT = np.ascontiguousarray(Psi.transpose(0, 2, 1))
+            Hz = 2.0 * (PsiT @ QPsi + self._Rbar)
+            gz = 2.0 * (QPsi.transpose(0, 2, 1) @ free[..., None])[..., 0]
         lo, hi = self._lo, self._hi
         lo[:, A.u_rows] = np.tile(p.u_lo - p.u_prev, cfg.Nc)
         hi[:, A.u_rows] = np.tile(p.u_hi - p.u_prev, cfg.Nc)

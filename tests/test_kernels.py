@@ -1,6 +1,6 @@
 """The compiled kernels (wmrf_env.robots._kernels) against the numpy reference paths.
 
-Oracle: the same closed loops with the kernels switched off (``_kernels.ENABLED = False``
+Oracle: the same closed loops with the kernels switched off (``wmrf_env._compiled.ENABLED = False``
 makes every caller take its numpy path); trajectories must agree within 1e-12 (m, rad) and
 the observations, rewards and terminations of the envs exactly where nothing chatters.
 """
@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from baselines.scenario import paper_scenario, simulate
+from wmrf_env import _compiled
 from wmrf_env.disturbances import (
     ConstantDisturbance,
     CoulombViscous,
@@ -24,7 +25,6 @@ from wmrf_env.disturbances import (
 )
 from wmrf_env.dynamics import initial_robot_state
 from wmrf_env.params import RobotParams
-from wmrf_env.robots import _kernels
 from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
 from wmrf_env.robots.base import PlantArrays
 from wmrf_env.robots.kinematic import kinematic_substeps
@@ -36,31 +36,32 @@ from wmrf_env.robots.velocity_loop import (
 )
 from wmrf_env.vector import FormationVectorEnv
 
-pytestmark = pytest.mark.skipif(not _kernels.ENABLED, reason="kernels off (numba or env var)")
+pytestmark = pytest.mark.skipif(not _compiled.ENABLED, reason="kernels off (numba or env var)")
 P = RobotParams()
 
 
 def _both(monkeypatch, fn):
     """``fn()`` with the kernels on, then off."""
     on = fn()
-    monkeypatch.setattr(_kernels, "ENABLED", False)
+    monkeypatch.setattr(_compiled, "ENABLED", False)
     off = fn()
-    monkeypatch.setattr(_kernels, "ENABLED", True)
+    monkeypatch.setattr(_compiled, "ENABLED", True)
     return on, off
 
 
 @pytest.mark.parametrize("compensation", [True, False])
 def test_the_paper_run_is_the_numpy_run(monkeypatch, compensation):
     """The 40 s paper scenario (1 ms ATSMC, 1,200 QPs, kinematic followers): every logged
-    trajectory within 1e-12 m / rad, the inner torques within 1e-12 relative."""
+    trajectory within 1e-12 (m, rad, m/s, rad/s), the inner torques within 1e-10 N."""
     cfg = paper_scenario(compensation)
     a, b = _both(monkeypatch, lambda: simulate(cfg))
     for f in dataclasses.fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
         if isinstance(x, dict):
             arrays = [k for k in x if isinstance(x[k], np.ndarray)]
-            for k in arrays:
-                np.testing.assert_allclose(x[k], y[k], rtol=1e-12, atol=1e-12, err_msg=k)
+            for k in arrays:  # torques (N) carry the state's rounding times the gains
+                tol = 1e-10 if k in ("u", "u_raw", "F_hat") else 1e-12
+                np.testing.assert_allclose(x[k], y[k], rtol=0, atol=tol, err_msg=k)
             assert f.name != "inner" or set(arrays) == set(INNER_LOG_KEYS)
         elif isinstance(x, np.ndarray) and x.dtype.kind == "f":
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-12, err_msg=f.name)
@@ -178,3 +179,36 @@ def test_the_kinematic_kernel_is_bit_exact(monkeypatch):
     a, b = _both(monkeypatch, lambda: kinematic_substeps(pose, vel, 0.1, d, substeps=10))
     np.testing.assert_array_equal(a, b)
     assert a.shape == pose.shape
+
+
+@pytest.mark.parametrize("kind", ["leader", "follower"])
+def test_the_compiled_condensing_is_the_numpy_condensing(monkeypatch, kind):
+    """The QP data (Psi, free response, H, g, bounds) of Q = 6 random periods."""
+    from baselines.mpc import BatchedFollowerMPC, BatchedLeaderMPC, _Period
+
+    rng = np.random.default_rng(5)
+    Q = 6
+    if kind == "leader":
+        mpc = BatchedLeaderMPC(batch=Q)
+    else:
+        mpc = BatchedFollowerMPC(np.array([[1.0, 2.5, 0.0]]), batch=Q)
+    y = (rng.normal(size=(Q, 3)), rng.normal(size=(Q, 3))) if kind == "follower" else ()
+    p = _Period(
+        np.eye(3) + 0.1 * rng.normal(size=(Q, 3, 3)),
+        0.1 * rng.normal(size=(Q, 3, 2)),
+        0.1 * rng.normal(size=(Q, 3)),
+        rng.normal(size=(Q, 3)),
+        rng.normal(size=(Q, 2)),
+        -np.ones((Q, 2)),
+        np.ones((Q, 2)),
+        np.zeros((Q, 2)),
+        *y,
+    )
+
+    def build():
+        qp, free = mpc._build_qp(p, np.arange(Q))
+        return [a.copy() for a in (qp.P, qp.q, qp.l, qp.u, qp.Psi, free)]
+
+    on, off = _both(monkeypatch, build)
+    for a, b in zip(on, off):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

@@ -14,37 +14,20 @@ period at once, and an optional Coulomb/viscous term ``c tanh(v / v_eps) + b v``
 inside the kernel at each inner step, with the batch scale of a
 :class:`~wmrf_env.disturbances.ScaledDisturbance`.
 
-``WMRF_KERNELS=0`` in the environment (read at import) turns the kernels off: every caller
-then takes its numpy path. Without numba installed the same happens.
+``WMRF_KERNELS=0`` in the environment (read at import, see :mod:`wmrf_env._compiled`) turns
+the kernels off: every caller then takes its numpy path. Without numba the same happens.
 """
 
 from __future__ import annotations
 
 import math
-import os
 
-import numpy as np
-
-try:  # numba is a core dependency; the numpy paths remain for platforms without it
-    import numba
-
-    _HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    _HAVE_NUMBA = False
-
-#: whether the compiled kernels are used (numba importable and not WMRF_KERNELS=0)
-ENABLED = _HAVE_NUMBA and os.environ.get("WMRF_KERNELS", "1") != "0"
+from wmrf_env._compiled import jit as _jit
 
 #: anti-windup modes of the kernel, by ATSMCConfig.anti_windup
 AW_MODES = {"none": 0, "projection": 1, "conditional": 2}
 #: the log keys of velocity_loop.INNER_LOG_KEYS, in the kernel's order
 LOG_KEYS = ("u", "u_raw", "s", "F_hat", "F_bar", "vel", "vd")
-
-
-def _jit(fn):
-    if not _HAVE_NUMBA:
-        return fn
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
 
 
 @_jit
@@ -234,10 +217,3 @@ def kinematic_kernel(pose, vel, dt, d, substeps):
             y = y + (h / 6.0) * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
             th = th + (h / 6.0) * (w + 2.0 * w + 2.0 * w + w)
         pose[m, 0], pose[m, 1], pose[m, 2] = x, y, th
-
-
-def gains_array(atsmc) -> np.ndarray:
-    """The ATSMC's gains as the kernel's (8, 2) array (gamma, N, K_w, K_v, D, DN, F_hat_max, mu)."""
-    c = atsmc.config
-    rows = (c.gamma, c.N, c.K_w, c.K_v, atsmc.D, atsmc.DN, c.F_hat_max, c.mu)
-    return np.array([np.broadcast_to(np.asarray(r, dtype=float), (2,)) for r in rows])

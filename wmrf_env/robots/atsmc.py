@@ -107,6 +107,12 @@ class ATSMC:
         self.u_max = None if cfg.u_max is None else np.asarray(cfg.u_max)
         self.F_hat_max = np.asarray(cfg.F_hat_max)
         self.DN = self.D * self.N  # D N of eq. (26)
+        #: the gains as the compiled kernel reads them, (8, 2): gamma, N, K_w, K_v, D, D N,
+        #: F_hat_max, mu
+        self.kernel_gains = np.array(
+            [self.gamma, self.N, self.K_w, self.K_v, self.D, self.DN, self.F_hat_max, self.mu],
+            dtype=float,
+        )
 
     def initial_state(self, batch_shape: tuple[int, ...] = ()) -> ATSMCState:
         """``E(0) = 0`` and ``F_hat(0) = 0`` (the paper scenario's convention)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wmrf_env import _compiled
 from wmrf_env.dynamics import POSE, VEL, XV, Method, step_kinematics
 from wmrf_env.robots import _kernels
 from wmrf_env.robots.base import ActionScale, RobotModel, RobotStep, StepContext
@@ -25,7 +26,7 @@ def kinematic_substeps(
     :func:`~wmrf_env.robots._kernels.kinematic_kernel`: the same arithmetic, one call for
     every robot of the batch; ``step_kinematics`` is the numpy reference.
     """
-    if not (compiled and _kernels.ENABLED and method == "rk4"):
+    if not (compiled and _compiled.ENABLED and method == "rk4"):
         return step_kinematics(pose, vel, dt, d, substeps=substeps, method=method)
     pose = np.asarray(pose, dtype=float)
     shape = np.broadcast_shapes(pose.shape[:-1], np.shape(vel)[:-1], np.shape(d))

@@ -16,6 +16,7 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
+from wmrf_env import _compiled
 from wmrf_env.disturbances import (
     CoulombViscous,
     Disturbance,
@@ -105,7 +106,7 @@ def leader_period(
     slope, vd_all = ramp(vd_prev, vd_new, T, tau)  # eq. (20); slope = z''_d
     zd_all = z_d0 + vd_prev * tau + 0.5 * slope * tau * tau
     t_all = t0 + tau[..., 0]
-    parts = compile_disturbance(disturbance) if compiled and _kernels.ENABLED else None
+    parts = compile_disturbance(disturbance) if compiled and _compiled.ENABLED else None
     if parts is not None and method == "rk4" and np.all(np.isfinite(robot)):
         return _compiled_period(
             loop, vd_new, T, n, slope, vd_all, t_all, atsmc, plant, parts,
@@ -238,7 +239,7 @@ def _compiled_period(
         logs.append(_NO_LOG)
     _kernels.leader_period_kernel(
         robot, E, F_hat, rows(z_d0, 2), rows(vd_prev, 2), rows(slope, 2), n, cfg.dt,
-        _kernels.gains_array(atsmc), float(cfg.boundary_layer), bool(cfg.adaptation),
+        atsmc.kernel_gains, float(cfg.boundary_layer), bool(cfg.adaptation),
         _kernels.AW_MODES[cfg.anti_windup], umax, atsmc.u_max is not None,
         off, torque_offset is not None, rows(lim, 2), pd, rows(plant.inertia_diag, 2),
         F_time, cv, float(parts.coulomb_viscous.v_eps) if parts.coulomb_viscous else 1.0,
