@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import gymnasium
 
-__version__ = "0.5.0"
+__version__ = "0.6.0"
 
 _IDS = {
     "LeaderTracking": ("LeaderTrackingEnv", "make_leader_vec", "leader_tracking_v0", 4000),

@@ -1,0 +1,308 @@
+"""Compiled kernels against the numpy reference and the peers, every row in one run.
+
+    pip install -e ".[bench,rl]"   # mpe2 and vmas for the peer rows
+    python benchmarks/bench_kernels.py [--seconds 3] [--skip-peers] [--skip-cold]
+
+Rows (1 process; BLAS, numba and torch at 1 thread each; peers at their defaults):
+
+1. the paper's 40 s main run (1 ms ATSMC inner loop, 1,200 QPs) with its breakdown: the
+   leader's inner-loop kernel, the followers' kinematics, the MPC's own work and the DAQP
+   calls (wall time around each call), compiled and with the kernels off (the numpy
+   reference paths); and ``wmrf paper``'s computation (every variant, no figures);
+2. the single env ``formation_v0.parallel_env()`` (default: velocity mode with 100 inner
+   1 ms ATSMC steps per step; and all robots torque-level) against mpe2 ``simple_spread``
+   (N = 3, continuous; ``_v4`` of mpe2 >= 1.2, else ``_v3``: printed);
+3. the batched env at B = 1024 (default and torque mode) against VMAS ``navigation``
+   (3 agents, CPU);
+4. the reference policy in the loop with the 1 ms inner loop, B = 1 and B = 64;
+5. cold start: the first-ever compile of the kernels (an empty numba cache) and a warm
+   import plus first step (cache filled), each in a fresh process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import platform  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from contextlib import contextmanager  # noqa: E402
+
+import daqp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from baselines import paper, scenario  # noqa: E402
+from baselines.policy import ReferencePolicy  # noqa: E402
+from wmrf_env import _compiled, formation_v0  # noqa: E402
+from wmrf_env.vector import FormationVectorEnv  # noqa: E402
+
+TORQUE = dict(leader_action="torque", follower_action="torque", follower_dynamics="torque")
+
+
+@contextmanager
+def kernels(on: bool):
+    old = _compiled.ENABLED
+    _compiled.ENABLED = on
+    try:
+        yield
+    finally:
+        _compiled.ENABLED = old
+
+
+def _timed(fn, seconds: float) -> float:
+    """Calls per second of ``fn`` over about ``seconds`` (after one warm-up call)."""
+    fn()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        fn()
+        n += 1
+    return n / (time.perf_counter() - t0)
+
+
+class _Clock:
+    """Accumulates the wall time of wrapped functions."""
+
+    def __init__(self) -> None:
+        self.t: dict[str, float] = {}
+
+    def wrap(self, name, fn):
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.t[name] = self.t.get(name, 0.0) + time.perf_counter() - t0
+
+        return timed
+
+
+def paper_rows(repeats: int) -> list[tuple]:
+    """The 40 s main run: total and breakdown, best of ``repeats``, kernels on and off."""
+    rows = []
+    for on in (True, False):
+        with kernels(on):
+            best = None
+            for _ in range(repeats + 1):  # the first run warms the caches
+                clock = _Clock()
+                orig = (scenario.leader_period, scenario.kinematic_substeps)
+                scenario.leader_period = clock.wrap("inner loop", orig[0])
+                scenario.kinematic_substeps = clock.wrap("followers", orig[1])
+                cfg = scenario.paper_scenario(True)
+                ctrl_cls = scenario.ReferenceController
+                plan, solve = ctrl_cls.plan, daqp.solve
+                ctrl_cls.plan = clock.wrap("MPC", plan)
+                daqp.solve = clock.wrap("DAQP", solve)
+                try:
+                    t0 = time.perf_counter()
+                    scenario.simulate(cfg)
+                    total = time.perf_counter() - t0
+                finally:
+                    scenario.leader_period, scenario.kinematic_substeps = orig
+                    ctrl_cls.plan, daqp.solve = plan, solve
+                daqp_t = clock.t.get("DAQP", 0.0)
+                row = (total, clock.t["inner loop"], clock.t["followers"], clock.t["MPC"], daqp_t)
+                if best is None or total < best[0]:
+                    best = row
+            assert best is not None
+            rows.append(("compiled kernels" if on else "numpy reference (WMRF_KERNELS=0)", *best))
+    return rows
+
+
+def paper_cli_row() -> float:
+    """``wmrf paper``'s computation: every variant with and without compensation."""
+    paper.run_all()  # warm
+    t0 = time.perf_counter()
+    paper.run_all()
+    return time.perf_counter() - t0
+
+
+def _time_parallel(env, seconds: float) -> float:
+    rng = np.random.default_rng(0)
+    pool = {
+        a: rng.uniform(
+            env.action_space(a).low, env.action_space(a).high, (512,) + env.action_space(a).shape
+        ).astype(np.float32)
+        for a in env.possible_agents
+    }
+    env.reset(seed=0)
+    k = [0]
+
+    def step():
+        if not env.agents:
+            env.reset()
+        env.step({a: pool[a][k[0] % 512] for a in env.agents})
+        k[0] += 1
+
+    return _timed(step, seconds)
+
+
+def single_rows(seconds: float, peers: bool) -> list[tuple]:
+    rows = []
+    for label, kw in (("default (velocity mode, 1 ms ATSMC)", {}), ("torque mode", TORQUE)):
+        for on in (True, False):
+            with kernels(on):
+                sps = _time_parallel(formation_v0.parallel_env(**kw), seconds)
+            tag = "compiled" if on else "numpy"
+            rows.append((f"formation_v0.parallel_env(), {label}, {tag}", sps, 3 * sps))
+    if peers:
+        try:
+            import mpe2
+
+            try:
+                from mpe2 import simple_spread_v4 as spread
+
+                name = "simple_spread_v4"
+            except ImportError:
+                from mpe2 import simple_spread_v3 as spread
+
+                name = "simple_spread_v3"
+            sps = _time_parallel(spread.parallel_env(N=3, continuous_actions=True), seconds)
+            rows.append((f"mpe2 {mpe2.__version__} {name} (N = 3, continuous)", sps, 3 * sps))
+        except ImportError:
+            rows.append(("mpe2: not installed (pip install mpe2)", np.nan, np.nan))
+    return rows
+
+
+def batched_rows(seconds: float, peers: bool, B: int = 1024) -> list[tuple]:
+    rows = []
+    for label, kw in (("default (velocity mode, 1 ms ATSMC)", {}), ("torque mode", TORQUE)):
+        for on in (True, False):
+            with kernels(on):
+                env = FormationVectorEnv(B, **kw)
+                env.reset(seed=0)
+                acts = np.random.default_rng(0).uniform(-1, 1, (16,) + env.action_space.shape)
+                k = [0]
+
+                def step(env=env, acts=acts, k=k):
+                    env.step(acts[k[0] % 16])
+                    k[0] += 1
+
+                sps = _timed(step, seconds) * B
+            tag = "compiled" if on else "numpy"
+            rows.append((f"FormationVectorEnv({B}), {label}, {tag}", sps, 3 * sps))
+    if peers:
+        try:
+            import torch
+            import vmas
+
+            torch.set_num_threads(1)
+            venv = vmas.make_env(
+                "navigation", num_envs=B, device="cpu", continuous_actions=True, n_agents=3, seed=0
+            )
+            venv.reset()
+            acts = [venv.get_random_action(a) for a in venv.agents]
+            sps = _timed(lambda: venv.step(acts), seconds) * B
+            rows.append((f"VMAS {vmas.__version__} navigation({B}), 3 agents, CPU", sps, 3 * sps))
+        except ImportError:
+            rows.append(("VMAS: not installed (pip install vmas)", np.nan, np.nan))
+    return rows
+
+
+def reference_rows(seconds: float) -> list[tuple]:
+    rows = []
+    for B in (1, 64):
+        for on in (True, False):
+            with kernels(on):
+                env = FormationVectorEnv(B, preset="random")
+                env.reset(seed=0)
+                pol = ReferencePolicy(env.config, batch=B)
+                sps = _timed(
+                    lambda env=env, pol=pol: env.step(pol.act_flat(env.full_state())), seconds
+                )
+            rows.append((f"B = {B}, {'compiled' if on else 'numpy'}", B * sps))
+    return rows
+
+
+_COLD = (
+    "import time; t0 = time.perf_counter(); "
+    "from wmrf_env.vector import FormationVectorEnv; "
+    "from baselines.policy import ReferencePolicy; t1 = time.perf_counter(); "
+    "e = FormationVectorEnv(2, preset='random'); e.reset(seed=0); "
+    "p = ReferencePolicy(e.config, batch=2); e.step(p.act_flat(e.full_state())); "
+    "t2 = time.perf_counter(); print(t1 - t0, t2 - t1)"
+)
+
+
+def cold_rows() -> list[tuple]:
+    """Fresh processes: an empty numba cache (first-ever compile), then the warm cache."""
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for label in ("first-ever run (empty numba cache)", "warm cache"):
+            t0 = time.perf_counter()
+            r = subprocess.run(
+                [sys.executable, "-c", _COLD], env=env, capture_output=True, text=True, check=True
+            )
+            total = time.perf_counter() - t0
+            imp, first = (float(x) for x in r.stdout.split())
+            out.append((label, total, imp, first))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3.0, help="wall time per timed row")
+    ap.add_argument("--repeats", type=int, default=3, help="paper runs per row (best kept)")
+    ap.add_argument("--skip-peers", action="store_true", help="no mpe2 / VMAS rows")
+    ap.add_argument("--skip-cold", action="store_true", help="no cold-start rows")
+    args = ap.parse_args()
+    import numba
+
+    threads = {v: os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")}
+    print(
+        f"# Compiled kernels ({platform.machine()}, {os.cpu_count()} cores, python "
+        f"{platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}; "
+        f"threads: BLAS {threads['OPENBLAS_NUM_THREADS']}, numba {threads['NUMBA_NUM_THREADS']}"
+        ", torch 1)\n"
+    )
+    print("## Paper scenario, one 40 s main run (best of", args.repeats, "runs)\n")
+    print("| path | total (s) | inner loop (s) | followers (s) | MPC (s) | of which DAQP calls (s) "
+          "| MPC work outside DAQP / DAQP |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for label, total, inner, fol, mpc, dq in paper_rows(args.repeats):
+        ratio = (mpc - dq) / dq if dq > 0 else float("nan")
+        print(
+            f"| {label} | {total:.3f} | {inner:.3f} | {fol:.3f} | {mpc:.3f} | {dq:.3f} "
+            f"| {ratio:.2f} |"
+        )
+    with kernels(True):
+        t = paper_cli_row()
+    print(f"\n`wmrf paper`'s computation (every variant, with and without compensation, "
+          f"{2 * len(paper.VARIANT_NAMES)} runs, no figures): {t:.2f} s\n")  # fmt: skip
+    print("## Single env, random actions\n")
+    print("| env | env-steps/s | agent-steps/s | vs mpe2 |")
+    print("|---|---|---|---|")
+    rows = single_rows(args.seconds, not args.skip_peers)
+    peer = next((r[1] for r in rows if r[0].startswith("mpe2") and np.isfinite(r[1])), None)
+    for label, sps, aps in rows:
+        ratio = f"{sps / peer:.2f}x" if peer and np.isfinite(sps) else "-"
+        print(f"| {label} | {sps:,.0f} | {aps:,.0f} | {ratio} |")
+    print("\n## Batched, B = 1024, random actions\n")
+    print("| env | env-steps/s | agent-steps/s | vs VMAS |")
+    print("|---|---|---|---|")
+    rows = batched_rows(args.seconds, not args.skip_peers)
+    peer = next((r[1] for r in rows if r[0].startswith("VMAS") and np.isfinite(r[1])), None)
+    for label, sps, aps in rows:
+        ratio = f"{sps / peer:.2f}x" if peer and np.isfinite(sps) else "-"
+        print(f"| {label} | {sps:,.0f} | {aps:,.0f} | {ratio} |")
+    print("\n## Reference policy in the loop (MPC every 0.1 s step, env's 1 ms ATSMC)\n")
+    print("| B, path | env-steps/s |")
+    print("|---|---|")
+    for label, sps in reference_rows(args.seconds):
+        print(f"| {label} | {sps:,.0f} |")
+    if not args.skip_cold:
+        print("\n## Cold start (fresh processes)\n")
+        print("| case | process wall (s) | imports (s) | first env + reference step (s) |")
+        print("|---|---|---|---|")
+        for label, total, imp, first in cold_rows():
+            print(f"| {label} | {total:.2f} | {imp:.2f} | {first:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
