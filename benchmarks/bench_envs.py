@@ -1,4 +1,4 @@
-"""Env throughput: wmrf-env formation_v0 against mpe2 simple_spread_v3 and CartPole-v1.
+"""Env throughput: wmrf-env formation_v0 against mpe2 simple_spread (v4, or v3) and CartPole.
 
     pip install -e ".[bench]"        # mpe2 (the peers are not core dependencies)
     python benchmarks/bench_envs.py [--seconds 3]
@@ -94,17 +94,24 @@ def main() -> None:
         sps, n = _time_parallel(env, S, ReferencePolicy(env.config))
         rows.append((label + ", reference policy", sps, sps * n))
     try:
-        from mpe2 import simple_spread_v3
+        import mpe2
 
-        env = simple_spread_v3.parallel_env(continuous_actions=True)
+        try:  # mpe2 >= 1.2 renamed simple_spread_v3 to simple_spread_v4
+            from mpe2 import simple_spread_v4 as spread_mod
+
+            name = "simple_spread_v4"
+        except ImportError:
+            from mpe2 import simple_spread_v3 as spread_mod
+
+            name = "simple_spread_v3"
+        env = spread_mod.parallel_env(N=3, continuous_actions=True)
         sps, n = _time_parallel(env, S)
-        rows.append(("mpe2 simple_spread_v3 (3 agents, continuous), random actions", sps, sps * n))
+        label = f"mpe2 {mpe2.__version__} {name} (3 agents, continuous), random actions"
+        rows.append((label, sps, sps * n))
         spread = sps
     except ImportError:
         spread = None
-        rows.append(
-            ("mpe2 simple_spread_v3: not installed (pip install mpe2)", float("nan"), float("nan"))
-        )
+        rows.append(("mpe2: not installed (pip install mpe2)", float("nan"), float("nan")))
     sps = _time_gym(gym.make("CartPole-v1").unwrapped, S)
     rows.append(("gymnasium CartPole-v1 (unwrapped), random actions", sps, sps))
     print(

@@ -17,6 +17,7 @@ from wmrf_env import _compiled
 from wmrf_env.disturbances import (
     ConstantDisturbance,
     CoulombViscous,
+    Disturbance,
     GaussianBumps,
     PaperDisturbance,
     ScaledDisturbance,
@@ -162,13 +163,50 @@ def test_a_batched_period_with_every_option_is_the_numpy_period(monkeypatch, cfg
         np.testing.assert_allclose(ga[key], gb[key], rtol=1e-12, atol=1e-12, err_msg=key)
 
 
-def test_disturbances_the_kernel_cannot_evaluate_take_the_numpy_path():
+class _Ramp(Disturbance):
+    """A time-only class the kernel does not know: numpy evaluates it for the period."""
+
+    def __call__(self, t, vel):
+        t = np.asarray(t, dtype=float)
+        return np.broadcast_to(
+            0.5 * t[..., None], np.broadcast_shapes(t.shape, np.shape(vel)[:-1]) + (2,)
+        )
+
+
+def test_how_disturbances_compile_and_the_ones_that_do_not():
     cv = CoulombViscous(np.ones(2), np.ones(2))
-    assert compile_disturbance(PaperDisturbance()).coulomb_viscous is None
-    assert compile_disturbance(cv).time is None
+    paper = compile_disturbance(PaperDisturbance())
+    assert paper.coulomb_viscous is None and paper.time is None and len(paper.terms) == 3
+    assert compile_disturbance(cv).terms == ()
     assert compile_disturbance(SumDisturbance((PaperDisturbance(), cv))).coulomb_viscous is cv
     assert compile_disturbance(SumDisturbance((cv, PaperDisturbance()))) is None  # cv first
     assert compile_disturbance(SumDisturbance((cv, cv))) is None
+    ramp = compile_disturbance(_Ramp())
+    assert ramp.terms is None and isinstance(ramp.time, _Ramp)  # evaluated by numpy
+
+
+@pytest.mark.parametrize("dist", [PaperDisturbance(), _Ramp()], ids=["paper", "other_class"])
+def test_an_unbatched_period_with_a_shared_disturbance(monkeypatch, dist):
+    """One robot of shape (6,) (as the paper scenario steps it) with the paper's (33) or a
+    time-only class the kernel does not know, logs on: the numpy path's numbers."""
+    cfg = ATSMCConfig(boundary_layer=0.02)
+    a = ATSMC(P.inertia_diag, cfg)
+    rob = initial_robot_state(np.array([1.0, -1.0, 0.3]))
+
+    def run():
+        loop = LeaderLoopState(rob, a.initial_state(), rob[[3, 2]].copy(), np.zeros(2))
+        log = {key: np.zeros((30 * 100, 2)) for key in INNER_LOG_KEYS}
+        for j in range(30):
+            vd = np.array([1.0 + 0.1 * j, 0.2])
+            loop = leader_period(
+                loop, vd, 11.0 + 0.1 * j, 0.1, a, P, dist, log=log, log_start=j * 100
+            )
+        return loop, log
+
+    (la, ga), (lb, gb) = _both(monkeypatch, run)
+    np.testing.assert_allclose(la.robot, lb.robot, rtol=0, atol=1e-12)
+    for key in INNER_LOG_KEYS:
+        np.testing.assert_allclose(ga[key], gb[key], rtol=1e-12, atol=1e-12, err_msg=key)
 
 
 def test_the_kinematic_kernel_is_bit_exact(monkeypatch):

@@ -41,6 +41,31 @@ def _clip(x, lo, hi):  # NaN passes through, as np.clip
 
 
 @_jit
+def _time_terms(leaves, tp, b, ch, t):
+    """Channel ``ch`` of robot ``b``'s time-only terms at ``t``, summed left to right.
+
+    The formulas of ConstantDisturbance, SinusoidDisturbance and GaussianBumps.
+    """
+    F = 0.0
+    for i in range(leaves.shape[0]):
+        kind, k0, K = leaves[i, 0], leaves[i, 1], leaves[i, 2]
+        if kind == 0:
+            x = tp[b, ch, k0, 0]
+        elif kind == 1:
+            x = tp[b, ch, k0, 0] * math.sin(tp[b, ch, k0, 1] * t + tp[b, ch, k0, 2])
+            for k in range(k0 + 1, k0 + K):
+                x += tp[b, ch, k, 0] * math.sin(tp[b, ch, k, 1] * t + tp[b, ch, k, 2])
+        else:
+            w = tp[b, ch, k0, 2]
+            x = tp[b, ch, k0, 0] * math.exp(-((t - tp[b, ch, k0, 1]) ** 2) / (2.0 * w**2))
+            for k in range(k0 + 1, k0 + K):
+                w = tp[b, ch, k, 2]
+                x += tp[b, ch, k, 0] * math.exp(-((t - tp[b, ch, k, 1]) ** 2) / (2.0 * w**2))
+        F = x if i == 0 else F + x
+    return F
+
+
+@_jit
 def leader_period_kernel(
     robot,  # (B, 6) in/out
     E,  # (B, 2) in/out
@@ -61,10 +86,16 @@ def leader_period_kernel(
     alim,  # (B, 2); inf where none
     pd,  # (B,)
     P,  # (B, 2) plant inertia diagonal
-    F_time,  # (n, B, 2) time-only disturbance
-    cv,  # (B, 5): coulomb (2), viscous (2), scale; used when has_cv
+    t0,  # (B,) s, the period's start
+    time_mode,  # 0: no time-only part, 1: F_time, 2: the terms ``leaves``/``tp``
+    F_time,  # (n, B, 2) time-only disturbance evaluated outside (time_mode 1)
+    leaves,  # (L, 3) int: kind (0 constant, 1 sinusoids, 2 Gaussian bumps), k0, K
+    tp,  # (B, 2, Ktot, 3) the terms' parameters (value | amp, freq, phase | amp, centre, width)
+    cv,  # (B, 4): coulomb (2), viscous (2); used when has_cv
     cv_eps,
     has_cv,
+    scale,  # (B,) batch scale of a ScaledDisturbance; used when has_scale
+    has_scale,
     logs,  # 7 arrays (n, B, 2) in LOG_KEYS order, written where log_on[i]
     log_on,  # (7,) bools
 ):
@@ -144,10 +175,21 @@ def leader_period_kernel(
                     u1 = _clip(u1, -um1, um1)
             u0 = _clip(u0, -alim[b, 0], alim[b, 0])
             u1 = _clip(u1, -alim[b, 1], alim[b, 1])
-            F0, F1 = F_time[j, b, 0], F_time[j, b, 1]
-            if has_cv:  # (time part + Coulomb/viscous) * scale, as SumDisturbance orders it
-                F0 = (F0 + (cv[b, 0] * math.tanh(v / cv_eps) + cv[b, 2] * v)) * cv[b, 4]
-                F1 = (F1 + (cv[b, 1] * math.tanh(w / cv_eps) + cv[b, 3] * w)) * cv[b, 4]
+            # ((t_1 + t_2 + ...) + coulomb_viscous) * scale, as the classes order it
+            if time_mode == 1:
+                F0, F1 = F_time[j, b, 0], F_time[j, b, 1]
+            elif time_mode == 2:
+                t = t0[b] + tau
+                F0 = _time_terms(leaves, tp, b, 0, t)
+                F1 = _time_terms(leaves, tp, b, 1, t)
+            else:
+                F0, F1 = 0.0, 0.0
+            if has_cv:
+                F0 = F0 + (cv[b, 0] * math.tanh(v / cv_eps) + cv[b, 2] * v)
+                F1 = F1 + (cv[b, 1] * math.tanh(w / cv_eps) + cv[b, 3] * w)
+            if has_scale:
+                F0 = F0 * scale[b]
+                F1 = F1 * scale[b]
             if log_on[0]:
                 logs[0][j, b, 0], logs[0][j, b, 1] = u0, u1
             if log_on[1]:

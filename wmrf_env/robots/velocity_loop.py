@@ -18,9 +18,14 @@ import numpy as np
 
 from wmrf_env import _compiled
 from wmrf_env.disturbances import (
+    ConstantDisturbance,
     CoulombViscous,
     Disturbance,
+    GaussianBumps,
+    NoDisturbance,
+    PaperDisturbance,
     ScaledDisturbance,
+    SinusoidDisturbance,
     SumDisturbance,
     split_disturbance,
 )
@@ -100,18 +105,19 @@ def leader_period(
     n = inner_steps(T, dt)
     robot, ctrl, z_d0, vd_prev = loop
     t0 = np.asarray(t0, dtype=float)
+    if compiled and _compiled.ENABLED and method == "rk4" and np.all(np.isfinite(robot)):
+        parts = compile_disturbance(disturbance)
+        if parts is not None:
+            return _compiled_period(
+                loop, vd_new, t0, T, n, atsmc, plant, parts,
+                torque_offset, actuator_limit, log, log_start,
+            )  # fmt: skip
     u_max = atsmc.u_max
     # Everything open-loop over the period is evaluated for all inner times at once.
     tau = (np.arange(n) * dt).reshape((n,) + (1,) * (np.ndim(vd_prev)))
     slope, vd_all = ramp(vd_prev, vd_new, T, tau)  # eq. (20); slope = z''_d
     zd_all = z_d0 + vd_prev * tau + 0.5 * slope * tau * tau
     t_all = t0 + tau[..., 0]
-    parts = compile_disturbance(disturbance) if compiled and _compiled.ENABLED else None
-    if parts is not None and method == "rk4" and np.all(np.isfinite(robot)):
-        return _compiled_period(
-            loop, vd_new, T, n, slope, vd_all, t_all, atsmc, plant, parts,
-            torque_offset, actuator_limit, log, log_start,
-        )  # fmt: skip
     d_time, d_vel = split_disturbance(disturbance)
     F_time = None if d_time is None else d_time(t_all, vd_all)
     for j in range(n):
@@ -150,44 +156,71 @@ def leader_period(
 class CompiledDisturbance(NamedTuple):
     """A disturbance as the kernel evaluates it: ``(time + coulomb_viscous) * scale``.
 
-    ``time`` (time-only terms, evaluated by their own classes for all inner times of a period
-    at once) and ``coulomb_viscous`` may each be None; ``scale`` is None (1) or the batch scale
-    of a :class:`~wmrf_env.disturbances.ScaledDisturbance`.
+    The time-only part is ``terms`` (leaves the kernel evaluates itself: constants,
+    sinusoids, Gaussian bumps, the paper's (33) as those three, summed left to right) or,
+    for other classes, ``time`` (evaluated by its own class for all inner times of a period
+    at once); either may be empty. ``coulomb_viscous`` may be None; ``scale`` is None (1) or
+    the batch scale of a :class:`~wmrf_env.disturbances.ScaledDisturbance`.
     """
 
     time: Disturbance | None
+    terms: tuple[Disturbance, ...] | None
     coulomb_viscous: CoulombViscous | None
     scale: np.ndarray | None
 
 
-def compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
-    """``dist`` in the kernel's form, or None where the kernel cannot evaluate it exactly.
+_LEAVES = (ConstantDisturbance, SinusoidDisturbance, GaussianBumps)
 
-    Accepted: any time-only disturbance; a :class:`~wmrf_env.disturbances.CoulombViscous`
-    term after time-only ones (a sum, the layout of
-    :func:`~wmrf_env.disturbances.sample_disturbance`); and either inside one
-    :class:`~wmrf_env.disturbances.ScaledDisturbance`. The kernel keeps the classes' order of
-    operations (``((t_1 + t_2 + ...) + cv) * scale``).
-    """
-    scale = None
-    if isinstance(dist, ScaledDisturbance):
-        if not dist.velocity_dependent:
-            return CompiledDisturbance(dist, None, None)
-        scale = dist.scale
-        dist = dist.inner
-    if not dist.velocity_dependent:
-        return CompiledDisturbance(dist, None, scale)
-    if isinstance(dist, CoulombViscous):
-        return CompiledDisturbance(None, dist, scale)
-    if isinstance(dist, SumDisturbance):
-        *head, last = dist.terms
-        if isinstance(last, CoulombViscous) and not any(t.velocity_dependent for t in head):
-            time = None if not head else head[0] if len(head) == 1 else SumDisturbance(tuple(head))
-            return CompiledDisturbance(time, last, scale)
+
+def _leaves(d: Disturbance) -> tuple[Disturbance, ...] | None:
+    """``d`` as kernel leaves in its own order of summation, or None."""
+    if isinstance(d, NoDisturbance):
+        return ()
+    if isinstance(d, PaperDisturbance):  # (bias + sin) + bump, the class's order
+        return (
+            ConstantDisturbance(np.full(2, d.bias)),
+            SinusoidDisturbance(
+                np.full((2, 1), d.sin_amp), np.full((2, 1), d.sin_freq), np.zeros((2, 1))
+            ),
+            GaussianBumps(
+                np.full((2, 1), d.bump_amp), np.array([[d.t_v], [d.t_w]]), np.full((2, 1), d.h)
+            ),
+        )
+    if isinstance(d, _LEAVES):
+        return (d,)
+    if isinstance(d, SumDisturbance) and all(isinstance(t, _LEAVES) for t in d.terms):
+        return d.terms
     return None
 
 
+def compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
+    """``dist`` in the kernel's form (see :class:`CompiledDisturbance`).
+
+    A :class:`~wmrf_env.disturbances.CoulombViscous` term is taken when it comes last in a
+    sum (the layout of :func:`~wmrf_env.disturbances.sample_disturbance`) or alone, either
+    inside one :class:`~wmrf_env.disturbances.ScaledDisturbance`; other velocity-dependent
+    layouts return None (the numpy loop evaluates them). The kernel keeps the classes' order
+    of operations (``((t_1 + t_2 + ...) + cv) * scale``).
+    """
+    scale = None
+    if isinstance(dist, ScaledDisturbance):
+        scale = dist.scale
+        dist = dist.inner
+    cv = None
+    if isinstance(dist, CoulombViscous):
+        cv, dist = dist, NoDisturbance()
+    elif isinstance(dist, SumDisturbance) and isinstance(dist.terms[-1], CoulombViscous):
+        cv = dist.terms[-1]
+        head = dist.terms[:-1]
+        dist = NoDisturbance() if not head else head[0] if len(head) == 1 else SumDisturbance(head)
+    if dist.velocity_dependent:
+        return None
+    terms = _leaves(dist)
+    return CompiledDisturbance(None if terms is not None else dist, terms, cv, scale)
+
+
 _NO_LOG = np.empty((0, 0, 2))
+_NO_LEAVES = np.zeros((0, 3), dtype=np.int64)
 
 
 def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
@@ -198,8 +231,31 @@ def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
     return np.array(np.broadcast_to(out, shape), dtype=float, order="C")
 
 
+def _pack_terms(terms, batch: tuple[int, ...], B: int) -> tuple[np.ndarray, np.ndarray]:
+    """The leaves' kinds and parameters as the kernel reads them: (L, 3) ints, (B, 2, K, 3)."""
+    leaves, blocks, k0 = [], [], 0
+    for t in terms:
+        arrays: tuple[np.ndarray, ...]
+        if isinstance(t, ConstantDisturbance):
+            arrays, kind = (t.value[..., None],), 0
+        elif isinstance(t, SinusoidDisturbance):
+            arrays, kind = (t.amp, t.freq, t.phase), 1
+        else:
+            arrays, kind = (t.amp, t.center, t.width), 2
+        K = np.shape(arrays[0])[-1]
+        blk = np.zeros((B, 2, K, 3))
+        for c, a in enumerate(arrays):
+            blk[..., c] = np.broadcast_to(a, batch + (2, K)).reshape(B, 2, K)
+        leaves.append((kind, k0, K))
+        blocks.append(blk)
+        k0 += K
+    if not blocks:
+        return _NO_LEAVES, np.zeros((B, 2, 1, 3))
+    return np.array(leaves, dtype=np.int64), np.ascontiguousarray(np.concatenate(blocks, axis=2))
+
+
 def _compiled_period(
-    loop, vd_new, T, n, slope, vd_all, t_all, atsmc, plant, parts,
+    loop, vd_new, t0, T, n, atsmc, plant, parts,
     torque_offset, actuator_limit, log, log_start,
 ) -> LeaderLoopState:  # fmt: skip
     """:func:`leader_period` by :func:`~wmrf_env.robots._kernels.leader_period_kernel`."""
@@ -207,6 +263,7 @@ def _compiled_period(
     batch = robot0.shape[:-1]
     B = int(np.prod(batch, dtype=int))
     rows = lambda a, w: _c_array(a, batch + (w,)).reshape(B, w)
+    slope = (np.asarray(vd_new, dtype=float) - vd_prev) / T  # eq. (20), as ramp()
     robot = rows(robot0, 6).copy()
     E = rows(ctrl.E, 2).copy()
     F_hat = rows(ctrl.F_hat, 2).copy()
@@ -215,17 +272,20 @@ def _compiled_period(
     lim = np.inf if actuator_limit is None else actuator_limit
     off = np.zeros((1, 2)) if torque_offset is None else rows(torque_offset, 2)
     pd = _c_array(plant.d, batch).reshape(B)
-    if parts.time is None:
-        F_time = np.zeros((n, B, 2))
-    else:
-        F_time = _c_array(parts.time(t_all, vd_all), (n,) + batch + (2,)).reshape(n, B, 2)
-    cv = np.ones((B, 5))
+    F_time, leaves, tp, mode = _NO_LOG, _NO_LEAVES, np.zeros((1, 2, 1, 3)), 0
+    if parts.terms is not None:
+        leaves, tp = _pack_terms(parts.terms, batch, B)
+        mode = 2 if len(leaves) else 0
+    elif parts.time is not None:  # a class the kernel does not know: evaluated by numpy
+        tau = (np.arange(n) * cfg.dt).reshape((n,) + (1,) * np.ndim(vd_prev))
+        vd_all = vd_prev + slope * tau
+        F = parts.time(t0 + tau[..., 0], vd_all)
+        F_time, mode = _c_array(F, (n,) + batch + (2,)).reshape(n, B, 2), 1
+    cv = np.zeros((B, 4))
     if parts.coulomb_viscous is not None:
-        c = parts.coulomb_viscous
-        cv[:, 0:2] = rows(c.coulomb, 2)
-        cv[:, 2:4] = rows(c.viscous, 2)
-        if parts.scale is not None:
-            cv[:, 4] = np.broadcast_to(parts.scale, batch).reshape(B)
+        cv[:, 0:2] = rows(parts.coulomb_viscous.coulomb, 2)
+        cv[:, 2:4] = rows(parts.coulomb_viscous.viscous, 2)
+    scale = np.ones(B) if parts.scale is None else _c_array(parts.scale, batch).reshape(B)
     logs, on = [], np.zeros(7, dtype=np.bool_)
     for i, key in enumerate(_kernels.LOG_KEYS):
         sink = None if log is None else log.get(key)
@@ -242,8 +302,9 @@ def _compiled_period(
         atsmc.kernel_gains, float(cfg.boundary_layer), bool(cfg.adaptation),
         _kernels.AW_MODES[cfg.anti_windup], umax, atsmc.u_max is not None,
         off, torque_offset is not None, rows(lim, 2), pd, rows(plant.inertia_diag, 2),
-        F_time, cv, float(parts.coulomb_viscous.v_eps) if parts.coulomb_viscous else 1.0,
-        parts.coulomb_viscous is not None, tuple(logs), on,
+        _c_array(t0, batch).reshape(B), mode, F_time, leaves, tp, cv,
+        float(parts.coulomb_viscous.v_eps) if parts.coulomb_viscous else 1.0,
+        parts.coulomb_viscous is not None, scale, parts.scale is not None, tuple(logs), on,
     )  # fmt: skip
     z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
     return LeaderLoopState(
