@@ -166,8 +166,9 @@ def test_linear_learning_rate_schedule():
         load_config(None, ['learning_rate_schedule="cosine"'])
 
 
+@pytest.mark.parametrize("version", ["v3", "v4"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_shipped_follower_models_run_in_the_bench(seed):
+def test_shipped_follower_models_run_in_the_bench(seed, version):
     """The shipped learned followers build as the bench's follower agent (their training
     env's reference, predictor and recovery mode) and act finitely on a link scenario."""
     pytest.importorskip("stable_baselines3")
@@ -177,7 +178,7 @@ def test_shipped_follower_models_run_in_the_bench(seed):
     from wmrf_env.bench.suites import get_suite
     from wmrf_env.vector import FormationVectorEnv
 
-    name = f"residual_followers_predictor_v3_s{seed}"
+    name = f"residual_followers_predictor_{version}_s{seed}"
     assert name in models.available()
     spec = bc.resolve_controller(name)
     sc = get_suite("standard-v2").scenario("comm_jitter")
@@ -195,4 +196,7 @@ def test_shipped_follower_models_run_in_the_bench(seed):
         assert a.shape == (2, 6) and np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
         venv.step(a)
     card = (models.path(name) / "MODEL_CARD.md").read_text()
-    assert "residual_followers_predictor_v3.json" in card and f"training seed {seed}" in card
+    assert (
+        f"residual_followers_predictor_{version}.json" in card and f"training seed {seed}" in card
+    )
+    assert ("age gate of 0.05 s" in card) == (version == "v4")

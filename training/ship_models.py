@@ -101,7 +101,14 @@ def follower_card(name: str, cfg, run: Path, results: str | None) -> str:
         f"# Model card: {name}",
         "",
         "- **What**: a parameter-shared PPO residual policy for every follower, on top of the "
-        f"followers' formation MPC commands (velocity level, alpha {res.alpha}).",
+        f"followers' formation MPC commands (velocity level, alpha {res.alpha}"
+        + (
+            f", scaled by the age gate of {res.age_gate} s: zero where the held leader state "
+            "is as old as the predictor assumes"
+            if res.age_gate > 0
+            else ""
+        )
+        + ").",
         "- **Base controller**: `reference_smooth`'s settings"
         + (
             f", with the leader predictor {json.dumps(res.predictor.__dict__)}"

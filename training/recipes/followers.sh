@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Trains the learned followers of docs/residual-rl.md (the leader-link section): 3 training
 # seeds of each follower recipe (v2: residual on reference_predictor and on reference_smooth,
-# both with the recovery mode; v3: on the predictor, learning-rate decay), two at a time. Every run checkpoints;
-# rerunning this script resumes the runs that were interrupted and skips finished ones.
+# both with the recovery mode; v3: on the predictor, learning-rate decay; v4: v3 with the
+# age gate), two at a time. Every run checkpoints; rerunning this script resumes the runs
+# that were interrupted and skips finished ones.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 OUT=results/train
@@ -21,3 +22,6 @@ wait
 # v3: the predictor recipe with the linear learning-rate decay, three seeds (wmrf sweep)
 wmrf sweep --recipes training/recipes/residual_followers_predictor_v3.json --seeds 0:3 \
   --out "$OUT"
+# v4: v3 with the age gate on the residual (ResidualConfig.age_gate), three seeds
+wmrf sweep --recipes training/recipes/residual_followers_predictor_v4.json --seeds 0:3 \
+  --out "$OUT/v4"
