@@ -92,6 +92,16 @@ STATUS_SOLVED, STATUS_UNSOLVED = 1, 11
 #: Statuses whose primal solution is used (checked finite, then projected onto the input box).
 ACCEPTED_STATUSES = frozenset({1, 2})
 _ACCEPTED = np.array(sorted(ACCEPTED_STATUSES))
+
+
+def _accepted(status: np.ndarray) -> np.ndarray:
+    """``np.isin(status, _ACCEPTED)`` for the few accepted codes, without isin's overhead."""
+    out = status == _ACCEPTED[0]
+    for code in _ACCEPTED[1:]:
+        out |= status == code
+    return out
+
+
 #: Status recorded when OSQP raised during update/solve (e.g. invalid bounds).
 STATUS_EXCEPTION = -1
 STATUS_NAMES[STATUS_EXCEPTION] = "solver_exception"
@@ -713,7 +723,7 @@ class BatchedMPC:
         if len(qp.rows):
             sol.put(qp.rows, self.backend.solve(qp))
         nz = self.nz
-        ok = np.isin(sol.status, _ACCEPTED) & np.all(np.isfinite(sol.x[:, :nz]), axis=1) & act
+        ok = _accepted(sol.status) & np.isfinite(sol.x[:, :nz]).all(axis=1) & act
         dU = np.where(ok[:, None], sol.x[:, :nz], 0.0)
         pred = free + (qp.Psi @ dU[..., None])[..., 0]
         self.last_predictions = pred.reshape(self.Q, self.config.Np, 3)
@@ -820,7 +830,10 @@ class BatchedMPC:
         stop = act & ~ok & ~shift
         self._has_plan[stop] = False
         du[stop] = u_stop[stop] - u_prev[stop]
-        labels = np.where(ok, "", np.where(shift, "shifted_plan", "safe_stop"))
+        if ok.all():  # the usual case: no fallback
+            labels = np.full(self.Q, "", dtype=object)
+        else:
+            labels = np.where(ok, "", np.where(shift, "shifted_plan", "safe_stop")).astype(object)
         return du, labels
 
     def _project(self, u_prev, du, u_lo, u_hi) -> tuple[np.ndarray, np.ndarray]:

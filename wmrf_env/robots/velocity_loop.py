@@ -12,6 +12,7 @@ MPC -> ATSMC: ``v^d`` is ramped linearly over the period from ``v^d(k-1)`` to ``
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import lru_cache
 from typing import Any, NamedTuple, Protocol
 
 import numpy as np
@@ -167,6 +168,7 @@ class CompiledDisturbance(NamedTuple):
     terms: tuple[Disturbance, ...] | None
     coulomb_viscous: CoulombViscous | None
     scale: np.ndarray | None
+    source: Disturbance | None = None  # the time-only part the terms come from
 
 
 _LEAVES = (ConstantDisturbance, SinusoidDisturbance, GaussianBumps)
@@ -176,21 +178,27 @@ def _leaves(d: Disturbance) -> tuple[Disturbance, ...] | None:
     """``d`` as kernel leaves in its own order of summation, or None."""
     if isinstance(d, NoDisturbance):
         return ()
-    if isinstance(d, PaperDisturbance):  # (bias + sin) + bump, the class's order
-        return (
-            ConstantDisturbance(np.full(2, d.bias)),
-            SinusoidDisturbance(
-                np.full((2, 1), d.sin_amp), np.full((2, 1), d.sin_freq), np.zeros((2, 1))
-            ),
-            GaussianBumps(
-                np.full((2, 1), d.bump_amp), np.array([[d.t_v], [d.t_w]]), np.full((2, 1), d.h)
-            ),
-        )
+    if isinstance(d, PaperDisturbance):
+        return _paper_leaves(d)
     if isinstance(d, _LEAVES):
         return (d,)
     if isinstance(d, SumDisturbance) and all(isinstance(t, _LEAVES) for t in d.terms):
         return d.terms
     return None
+
+
+@lru_cache(maxsize=16)
+def _paper_leaves(d: PaperDisturbance) -> tuple[Disturbance, ...]:
+    """Eq. (33) as kernel leaves: (bias + sin) + bump, the class's order."""
+    return (
+        ConstantDisturbance(np.full(2, d.bias)),
+        SinusoidDisturbance(
+            np.full((2, 1), d.sin_amp), np.full((2, 1), d.sin_freq), np.zeros((2, 1))
+        ),
+        GaussianBumps(
+            np.full((2, 1), d.bump_amp), np.array([[d.t_v], [d.t_w]]), np.full((2, 1), d.h)
+        ),
+    )
 
 
 def compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
@@ -216,7 +224,7 @@ def compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
     if dist.velocity_dependent:
         return None
     terms = _leaves(dist)
-    return CompiledDisturbance(None if terms is not None else dist, terms, cv, scale)
+    return CompiledDisturbance(None if terms is not None else dist, terms, cv, scale, dist)
 
 
 _NO_LOG = np.empty((0, 0, 2))
@@ -235,23 +243,34 @@ def _pack_terms(terms, batch: tuple[int, ...], B: int) -> tuple[np.ndarray, np.n
     """The leaves' kinds and parameters as the kernel reads them: (L, 3) ints, (B, 2, K, 3)."""
     leaves, blocks, k0 = [], [], 0
     for t in terms:
-        arrays: tuple[np.ndarray, ...]
         if isinstance(t, ConstantDisturbance):
-            arrays, kind = (t.value[..., None],), 0
+            v = np.asarray(t.value, dtype=float)[..., None]
+            blk, kind = np.stack((v, np.zeros_like(v), np.ones_like(v)), axis=-1), 0
         elif isinstance(t, SinusoidDisturbance):
-            arrays, kind = (t.amp, t.freq, t.phase), 1
+            blk, kind = np.stack(np.broadcast_arrays(t.amp, t.freq, t.phase), axis=-1), 1
         else:
-            arrays, kind = (t.amp, t.center, t.width), 2
-        K = np.shape(arrays[0])[-1]
-        blk = np.zeros((B, 2, K, 3))
-        for c, a in enumerate(arrays):
-            blk[..., c] = np.broadcast_to(a, batch + (2, K)).reshape(B, 2, K)
+            blk, kind = np.stack(np.broadcast_arrays(t.amp, t.center, t.width), axis=-1), 2
+        K = blk.shape[-2]
+        if blk.shape[:-3] != batch:
+            blk = np.broadcast_to(blk, batch + (2, K, 3))
         leaves.append((kind, k0, K))
-        blocks.append(blk)
+        blocks.append(blk.reshape(B, 2, K, 3))
         k0 += K
     if not blocks:
         return _NO_LEAVES, np.zeros((B, 2, 1, 3))
-    return np.array(leaves, dtype=np.int64), np.ascontiguousarray(np.concatenate(blocks, axis=2))
+    tp = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
+    return np.array(leaves, dtype=np.int64), np.array(tp, dtype=float, order="C")
+
+
+@lru_cache(maxsize=64)
+def _packed_fixed(dist: Disturbance, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_pack_terms` of an immutable disturbance (the paper's (33), none), cached."""
+    terms = _leaves(dist)
+    assert terms is not None
+    out = _pack_terms(terms, batch, int(np.prod(batch, dtype=int)))
+    for a in out:
+        a.flags.writeable = False  # shared between calls: the kernel only reads them
+    return out
 
 
 def _compiled_period(
@@ -274,7 +293,10 @@ def _compiled_period(
     pd = _c_array(plant.d, batch).reshape(B)
     F_time, leaves, tp, mode = _NO_LOG, _NO_LEAVES, np.zeros((1, 2, 1, 3)), 0
     if parts.terms is not None:
-        leaves, tp = _pack_terms(parts.terms, batch, B)
+        if isinstance(parts.source, (PaperDisturbance, NoDisturbance)):
+            leaves, tp = _packed_fixed(parts.source, batch)
+        else:
+            leaves, tp = _pack_terms(parts.terms, batch, B)
         mode = 2 if len(leaves) else 0
     elif parts.time is not None:  # a class the kernel does not know: evaluated by numpy
         tau = (np.arange(n) * cfg.dt).reshape((n,) + (1,) * np.ndim(vd_prev))
