@@ -63,8 +63,8 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
+import wmrf_env._compiled as _compiled
 from baselines._mpc_kernels import condense_qp
-from wmrf_env import _compiled
 from wmrf_env._validation import (
     as_spd_matrix,
     check_int,

@@ -16,7 +16,7 @@ PACKAGES = ("wmrf_env", "baselines", "training")
 # Bottom to top; a module may import modules of its own layer or of layers below.
 # The first matching prefix names a module's layer (longest prefixes first in each entry).
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("base", ("wmrf_env._validation", "wmrf_env._io", "wmrf_env._jobs")),
+    ("base", ("wmrf_env._validation", "wmrf_env._io", "wmrf_env._jobs", "wmrf_env._compiled")),
     (
         "physics",
         (

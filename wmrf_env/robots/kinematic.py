@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wmrf_env import _compiled
+import wmrf_env._compiled as _compiled
 from wmrf_env.dynamics import POSE, VEL, XV, Method, step_kinematics
 from wmrf_env.robots import _kernels
 from wmrf_env.robots.base import ActionScale, RobotModel, RobotStep, StepContext

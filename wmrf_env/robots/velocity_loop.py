@@ -17,7 +17,7 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from wmrf_env import _compiled
+import wmrf_env._compiled as _compiled
 from wmrf_env.disturbances import (
     ConstantDisturbance,
     CoulombViscous,
