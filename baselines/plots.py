@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines.mpc import rigid_follower_velocity
 from baselines.scenario import SimResult
 
 
@@ -43,8 +44,9 @@ def _finish_panels(fig, axes, title: str, path: Path) -> str:
 def fig_trajectory(res: SimResult, title: str, path: Path) -> str:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 6.0))
-    ax.plot(res.ref_pose[:, 0], res.ref_pose[:, 1], "k--", lw=1, label="reference")
-    ax.plot(res.leader[:, 0], res.leader[:, 1], "C0", lw=1.5, label="leader")
+    ax.plot(res.leader[:, 0], res.leader[:, 1], "C0", lw=2.0, alpha=0.6, label="leader")
+    # the reference above the leader trace that follows it closely
+    ax.plot(res.ref_pose[:, 0], res.ref_pose[:, 1], "k--", lw=1, label="reference", zorder=5)
     for i in range(res.followers.shape[1]):
         ax.plot(
             res.followers[:, i, 0],
@@ -58,6 +60,8 @@ def fig_trajectory(res: SimResult, title: str, path: Path) -> str:
     for j, (s, e) in enumerate(zip(starts, ends)):
         ax.plot(*s, "o", color=f"C{j}", mfc="none", ms=8)
         ax.plot(*e, "s", color=f"C{j}", mfc="none", ms=8)
+    ax.plot([], [], "o", color="0.3", mfc="none", ms=8, label="start (t = 0)")
+    ax.plot([], [], "s", color="0.3", mfc="none", ms=8, label="end (t = 40 s)")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal")
@@ -103,9 +107,19 @@ def fig_formation_errors(res: SimResult, title: str, path: Path) -> str:
         ax = axes[i, 0]
         for j, lab in enumerate((r"$e_\rho$ (m)", r"$e_\psi$ (rad)", r"$e_\beta$ (rad)")):
             ax.plot(res.t, fe[:, i, j], lw=1.2, label=lab)
-        ax.set_ylabel(f"follower {i + 1}")
+        ax.set_ylabel(f"follower {i + 1} (m, rad)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, ncol=3)
+        ax.legend(fontsize=8, ncol=3, loc="lower left")
+        # the steady formation error (about 1 cm) and the bump-time ripples, zoomed
+        ins = ax.inset_axes([0.42, 0.4, 0.56, 0.55])
+        m = res.t >= 5.0
+        for j in range(3):
+            ins.plot(res.t[m], fe[m, i, j], lw=0.9)
+        lim = max(0.02, 1.2 * float(np.max(np.abs(fe[m, i]))) if m.any() else 0.02)
+        ins.set_ylim(-lim, lim)
+        ins.set_title("t >= 5 s", fontsize=7)
+        ins.tick_params(labelsize=7)
+        ins.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("t (s)")
     axes[0, 0].set_title(title)
     return _save(fig, path)
@@ -124,19 +138,36 @@ def fig_leader_velocity(res: SimResult, path: Path) -> str:
         )
         ax.plot(res.t, res.ref_vel[:, j], "k--", lw=1.0, label=f"reference ${sym}^r$")
         ax.set_ylabel(lab)
-    return _finish_panels(fig, axes, "Leader velocity tracking (cf. Fig. 9)", path)
+    return _finish_panels(
+        fig, axes, "Leader velocity tracking, paper scenario with compensation (cf. Fig. 9)", path
+    )
 
 
 def fig_follower_velocity(res: SimResult, path: Path) -> str:
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.0), sharex=True)
+    levels = rigid_follower_velocity(
+        np.asarray(res.config.desired, dtype=float), res.ref_vel[-1][None]
+    )  # the slots' velocities at the reference's steady [v_r, w_r]: 1.8 / 2.2 m/s, 0.2 rad/s
     for j, (ax, lab) in enumerate(zip(axes, ("v (m/s)", r"$\omega$ (rad/s)"))):
         for i in range(res.follower_cmd.shape[1]):
             ax.step(
                 res.t, res.follower_cmd[:, i, j], where="post", lw=1.2, label=f"follower {i + 1}"
             )
+        for i, lv in enumerate(np.unique(np.round(levels[:, j], 6))):
+            ax.axhline(
+                lv,
+                color="k",
+                ls=":",
+                lw=1,
+                label="slot velocity at the reference" if i == 0 else None,
+            )
+            ax.annotate(f"{lv:g}", (res.t[-1], lv), xytext=(3, 0), textcoords="offset points",
+                        va="center", fontsize=7)  # fmt: skip
         ax.set_ylabel(lab)
-    return _finish_panels(fig, axes, "Followers' velocities (cf. Fig. 10)", path)
+    return _finish_panels(
+        fig, axes, "Followers' velocities, paper scenario with compensation (cf. Fig. 10)", path
+    )
 
 
 def fig_estimate(res: SimResult, path: Path) -> str:
@@ -153,7 +184,9 @@ def fig_estimate(res: SimResult, path: Path) -> str:
         axes[1, j].set_xlabel("t (s)")
         for ax in axes[:, j]:
             ax.grid(alpha=0.3)
-    fig.suptitle("Disturbance estimate and its error (cf. Fig. 11)")
+    fig.suptitle(
+        "Disturbance estimate and its error, paper scenario with compensation (cf. Fig. 11)"
+    )
     return _save(fig, path)
 
 
@@ -162,49 +195,126 @@ def fig_control(res: SimResult, path: Path) -> str:
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.0), sharex=True)
     u = res.inner["u"]
     n = max(1, int(round(0.1 / res.config.atsmc.dt)))
-    k = np.ones(n) / n
+    t_avg, u_avg = centred_average(res.t_inner, u, n)
     for j, (ax, lab) in enumerate(zip(axes, ("$u_1$ (N)", "$u_2$ (N)"))):
-        ax.plot(res.t_inner, u[:, j], lw=0.4, alpha=0.5, label="u (every inner step)")
-        ax.plot(res.t_inner, np.convolve(u[:, j], k, mode="same"), lw=1.2, label="0.1 s average")
+        ax.plot(res.t_inner, u[:, j], lw=0.4, alpha=0.5, label="u (every 1 ms inner step)")
+        ax.plot(t_avg, u_avg[:, j], lw=1.2, label="centred 0.1 s average")
         ax.set_ylabel(lab)
-    return _finish_panels(fig, axes, "Leader control inputs (cf. Fig. 12)", path)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, frameon=False)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle("Leader control inputs, paper scenario with compensation (cf. Fig. 12)", y=1.0)
+    return _save(fig, path)
 
 
-def paper_figures(with_res: SimResult, without_res: SimResult, outdir: Path) -> list[str]:
+def centred_average(t: np.ndarray, x: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n``-sample moving average of ``x`` (T, k) at the centre of each window.
+
+    Only full windows (no zero padding, so no sag at the ends): ``T - n + 1`` samples, at the
+    mean time of their window.
+    """
+    c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
+    avg = (c[n:] - c[:-n]) / n
+    tc = np.cumsum(np.concatenate([[0.0], t]))
+    return (tc[n:] - tc[:-n]) / n, avg
+
+
+def fig_with_without(with_res: SimResult, without_res: SimResult, label: str, path: Path) -> str:
+    """Both runs of one setting overlaid: the leader's position and formation errors.
+
+    A caption line says whether compensation changes them (the paper's qualitative claim:
+    it reduces them).
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.6), sharex=True)
+    peak = {}
+    for res, name, style in ((with_res, "with", "C0"), (without_res, "without", "C3")):
+        e = np.hypot(res.leader_error[:, 0], res.leader_error[:, 1])
+        rho = np.abs(res.formation_error[..., 0]).max(axis=1)
+        m = res.t >= 5.0
+        peak[name] = float(e[m].max())
+        axes[0].plot(res.t, e, style, lw=1.1, label=f"{name} compensation")
+        axes[1].plot(res.t, rho, style, lw=1.1, label=f"{name} compensation")
+    axes[0].set_ylabel("leader |e_xy| (m)")
+    axes[1].set_ylabel(r"max$_i$ |e_$\rho$| (m)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    ratio = peak["without"] / max(peak["with"], 1e-12)
+    verdict = (
+        f"compensation reduces it {ratio:.1f}x: the paper's qualitative claim"
+        if ratio >= 2.0
+        else "the two runs nearly coincide: compensation changes little here"
+    )
+    axes[0].set_title(f"With and without compensation, {label}", fontsize=10)
+    fig.text(
+        0.01, -0.02,
+        f"Max leader position error after 5 s: {peak['with']:.3f} m with, "
+        f"{peak['without']:.3f} m without; {verdict}.",
+        fontsize=8, ha="left", va="top",
+    )  # fmt: skip
+    return _save(fig, path)
+
+
+def paper_figures(
+    with_res: SimResult,
+    without_res: SimResult,
+    outdir: Path,
+    small_kv: tuple[SimResult, SimResult] | None = None,
+) -> list[str]:
+    """Figures 3-12 of the paper scenario, then the with/without overlays.
+
+    fig13 overlays the literal reading's two runs; given the ``small_Kv`` variant's (with,
+    without) runs, fig14 overlays those.
+    """
     outdir.mkdir(parents=True, exist_ok=True)
+    extra = [
+        fig_with_without(
+            with_res, without_res, "paper scenario as printed (K_v = diag(40, 20))",
+            outdir / "fig13_with_without_paper.png",
+        )
+    ]  # fmt: skip
+    if small_kv is not None:
+        extra.append(
+            fig_with_without(
+                *small_kv, "small_Kv variant (K_v = diag(4, 2), below the 20 N bumps)",
+                outdir / "fig14_with_without_small_Kv.png",
+            )
+        )  # fmt: skip
     return [
         fig_trajectory(
             with_res,
-            "Trajectory tracking with compensation (cf. Fig. 3)",
+            "Trajectory tracking, paper scenario with compensation (cf. Fig. 3)",
             outdir / "fig03_trajectory_with.png",
         ),
         fig_trajectory(
             without_res,
-            "Trajectory tracking without compensation (cf. Fig. 4)",
+            "Trajectory tracking, paper scenario without compensation (cf. Fig. 4)",
             outdir / "fig04_trajectory_without.png",
         ),
         fig_leader_errors(
             with_res,
-            "Leader tracking errors with compensation (cf. Fig. 5)",
+            "Leader tracking errors, paper scenario with compensation (cf. Fig. 5)",
             outdir / "fig05_leader_errors_with.png",
         ),
         fig_leader_errors(
             without_res,
-            "Leader tracking errors without compensation (cf. Fig. 6)",
+            "Leader tracking errors, paper scenario without compensation (cf. Fig. 6)",
             outdir / "fig06_leader_errors_without.png",
         ),
         fig_formation_errors(
             with_res,
-            "Formation errors with compensation (cf. Fig. 7)",
+            "Formation errors, paper scenario with compensation (cf. Fig. 7)",
             outdir / "fig07_formation_errors_with.png",
         ),
         fig_formation_errors(
             without_res,
-            "Formation errors without compensation (cf. Fig. 8)",
+            "Formation errors, paper scenario without compensation (cf. Fig. 8)",
             outdir / "fig08_formation_errors_without.png",
         ),
         fig_leader_velocity(with_res, outdir / "fig09_leader_velocity.png"),
         fig_follower_velocity(with_res, outdir / "fig10_follower_velocity.png"),
         fig_estimate(with_res, outdir / "fig11_disturbance_estimate.png"),
         fig_control(with_res, outdir / "fig12_control.png"),
-    ]
+    ] + extra

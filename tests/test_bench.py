@@ -866,3 +866,17 @@ def test_a_subset_run_keeps_the_folders_fuller_report(tmp_path):
     assert "reference" in (tmp_path / "b" / "episodes.csv").read_text()
     saved = json.loads((tmp_path / "b" / "results.json").read_text())
     assert saved["controllers"] == ["classical", "reference"]
+
+
+def test_summary_plot_axes_are_linear_unless_values_span_orders_of_magnitude():
+    """Oracle: the span rule of axis_scale; a 2 % spread (the log axes' 2.02e-2 ticks) is
+    linear, 1.3 mm next to 95 mm is log; zeros and NaN (no data) do not count."""
+    from wmrf_env.stats import axis_scale
+
+    assert axis_scale(np.array([0.0202, 0.0206, np.nan])) == "linear"
+    assert axis_scale(np.array([1.3, 95.5])) == "log"
+    assert axis_scale(np.array([0.0, 0.0, 5.0])) == "linear"
+    assert axis_scale(np.array([np.nan])) == "linear"
+    assert (
+        axis_scale(np.array([1.0, 20.0])) == "linear" and axis_scale(np.array([1.0, 21.0])) == "log"
+    )

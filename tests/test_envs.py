@@ -24,6 +24,7 @@ from baselines.scenario import paper_scenario, simulate
 from wmrf_env import formation_v0, formation_v1
 from wmrf_env.config import FormationConfig, make_config
 from wmrf_env.envs import FormationEnv, FormationParallelEnv, LeaderTrackingEnv
+from wmrf_env.vector import FormationVectorEnv
 
 WMRF_IDS = sorted(i for i in gym.registry if i.startswith("wmrf_env/"))
 MODES = [
@@ -290,8 +291,8 @@ def test_out_of_range_actions_are_clipped_and_reported():
     acts = {a: np.zeros(2) for a in env.agents}
     acts["leader_0"] = np.array([1e308, -5.0])
     _, _, _, _, infos = env.step(acts)
-    assert infos["leader_0"]["action_clipped"] is True
-    assert infos["follower_0"]["action_clipped"] is False
+    assert infos["leader_0"]["action_clipped"] == np.True_
+    assert infos["follower_0"]["action_clipped"] == np.False_
     np.testing.assert_allclose(infos["leader_0"]["command"], [4.0, -2.0])
     assert np.all(np.isfinite(env.full_state()))
 
@@ -555,3 +556,31 @@ def test_unknown_keywords_are_type_errors_too_and_render_fps_is_real_time():
         formation_v1.parallel_env(bogus=1)
     assert gym.make("wmrf_env/LeaderTracking-v1").unwrapped.metadata["render_fps"] == 100
     assert formation_v1.parallel_env().metadata["render_fps"] == 10  # velocity mode, 0.1 s
+
+
+def test_infos_have_the_same_numpy_keys_on_every_step():
+    """Oracle: the key set of reset's infos for every agent of a role, on every later step
+    (TorchRL reads its info spec from the first step); no Python float/bool values; a
+    termination's code matches its reason."""
+    from wmrf_env.envs.core import TERMINATION_CODES
+
+    env = formation_v1.parallel_env(leader_action="torque", episode_seconds=0.5)
+    _, infos = env.reset(seed=3)
+    keys = {a: set(v) for a, v in infos.items()}
+    assert keys["follower_0"] == keys["follower_1"]
+    assert {"termination_code", "termination_reason"} <= keys["leader_0"]
+    for _ in range(200):
+        if not env.agents:
+            break
+        acts = {a: np.array([1.0, 1.0], np.float32) for a in env.agents}
+        _, _, term, _, infos = env.step(acts)
+        for a, v in infos.items():
+            assert set(v) == keys[a]
+            assert not any(type(x) in (float, bool, int) for x in v.values()), a
+            assert TERMINATION_CODES[v["termination_reason"]] == v["termination_code"]
+            assert (v["termination_code"] != 0) == term[a]
+    venv = FormationVectorEnv(2)
+    _, info = venv.reset(seed=0)
+    assert info["termination_code"].tolist() == [0, 0]
+    _, _, _, _, info = venv.step(np.zeros(venv.action_space.shape))
+    assert info["termination_code"].dtype == np.int64 and "termination_reason" in info

@@ -559,3 +559,26 @@ def test_run_folders_are_never_overwritten_or_resumed_with_other_settings(tmp_pa
     assert s["num_timesteps"] >= 800 and s["total_steps"] == 800  # a longer run is allowed
     assert (tmp_path / "config.json").read_bytes() == saved
     train(_tiny(tmp_path, "ppo"), force=True, **quiet)  # --force starts over
+
+
+def test_train_says_how_it_rounds_steps_prints_progress_and_defines_its_rates(
+    tmp_path, monkeypatch
+):
+    """total_steps=500 with rollouts of 100 x 2 = 200 steps: the run says it stops at 600
+    (and does); with no progress bar it prints progress lines; summary.json defines every
+    rate, and the rate without validation is at least the one with it."""
+    pytest.importorskip("stable_baselines3")
+    from training import train as tr
+
+    monkeypatch.setattr(tr, "PROGRESS_EVERY_S", 0.0)
+    lines: list[str] = []
+    s = tr.train(_tiny(tmp_path, "ppo", ["total_steps=500"]), log=lines.append)
+    assert s["num_timesteps"] == 600
+    assert any("total_steps=500 is not a multiple of the rollout" in x and "stops at 600" in x
+               for x in lines)  # fmt: skip
+    assert any(x.startswith("step ") and "/500 (" in x and "env steps/s" in x for x in lines)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    for key in ("steps_per_s", "train_steps_per_s", "validation_time_s", "wall_time_s"):
+        assert key in saved["definitions"] and saved[key] is not None
+    assert saved["train_steps_per_s"] >= saved["steps_per_s"] > 0
+    assert 0 < saved["validation_time_s"] < saved["wall_time_s"]

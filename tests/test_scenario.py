@@ -159,7 +159,7 @@ def test_cli_paper_writes_figures(tmp_path):
 
     assert main(["paper", "--variants", "paper", "--out", str(tmp_path)]) == 0
     pngs = sorted(p.name for p in tmp_path.glob("*.png"))
-    assert len(pngs) == 10
+    assert len(pngs) == 11 and "fig13_with_without_paper.png" in pngs  # fig14 needs small_Kv
     assert all((tmp_path / p).stat().st_size > 10_000 for p in pngs)
 
 
@@ -175,6 +175,16 @@ def test_cli_version_and_package_metadata(capsys):
     assert capsys.readouterr().out.strip() == f"wmrf-env {wmrf_env.__version__}"
     # one version: pyproject takes it from the package
     assert importlib.metadata.version("wmrf-env") == wmrf_env.__version__
+
+
+def test_wmrf_paper_lists_its_variants(capsys, tmp_path):
+    from baselines.paper import VARIANTS
+    from wmrf_env.cli import main
+
+    assert main(["paper", "--list", "--out", str(tmp_path / "never")]) == 0
+    out = capsys.readouterr().out
+    assert all(f"  {v.name} " in out and v.description in out for v in VARIANTS)
+    assert not (tmp_path / "never").exists()  # nothing run, nothing written
 
 
 def test_lateral_integral_action_removes_the_steady_offset():
@@ -201,3 +211,17 @@ def test_lateral_integral_action_removes_the_steady_offset():
     assert lat[2.0] < 0.3 * lat[0.0]
     with pytest.raises(ValueError, match="lateral_integral"):
         ReferencePolicy(env.unwrapped.config, lateral_integral=-1.0)
+
+
+def test_the_centred_average_has_no_sagging_ends():
+    """Oracle: a constant stays constant to the last sample (zero padding made it sag), and a
+    ramp's average sits on the ramp at the window's mean time."""
+    from baselines.plots import centred_average
+
+    t = np.arange(1000) * 1e-3
+    x = np.stack([np.full(1000, 3.0), 2.0 * t], axis=1)
+    tc, avg = centred_average(t, x, 100)
+    assert len(tc) == len(avg) == 901
+    np.testing.assert_allclose(avg[:, 0], 3.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(avg[:, 1], 2.0 * tc, rtol=0, atol=1e-12)
+    assert tc[0] == pytest.approx(0.0495) and tc[-1] == pytest.approx(0.9495)

@@ -13,6 +13,7 @@ from training.config import TrainConfig, load_config
 from training.evaluate import Controller, bootstrap_ci, run_episodes, summarize
 from wmrf_env._io import atomic_write_text
 from wmrf_env._validation import parse_seeds
+from wmrf_env.stats import axis_scale
 
 
 def paired_ci(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
@@ -170,7 +171,11 @@ def _pyplot():
 
 
 def plot(res: dict[str, Any], path: Path) -> None:
-    """Bars: mean leader RMSE (mm, log axis) over all seeds with 95 % CIs, per controller."""
+    """Mean leader RMSE (mm) over all seeds, dot and 95 % CI whisker, per controller.
+
+    A linear axis from zero, or a log axis (said on the axis) where the means span more
+    than 20x.
+    """
     plt = _pyplot()
     if plt is None:
         return
@@ -182,16 +187,18 @@ def plot(res: dict[str, Any], path: Path) -> None:
     colors = {"comparator": "C0", "privileged": "C7", "run": "C2"}
     kinds = [res["controllers"][n]["kind"] for n in names]
     fig, ax = plt.subplots(figsize=(8, 3.8))
-    ax.bar(
-        range(len(names)),
-        m,
-        yerr=np.abs(np.stack([m - ci[:, 0], ci[:, 1] - m])),
-        capsize=3,
-        color=[colors[k] for k in kinds],
-    )
+    for i, (mean, (lo, hi), kind) in enumerate(zip(m, ci, kinds)):
+        ax.errorbar(
+            [i], [mean], yerr=[[max(mean - lo, 0.0)], [max(hi - mean, 0.0)]],
+            fmt="o", ms=6, capsize=4, color=colors[kind],
+        )  # fmt: skip
     ax.set_xticks(range(len(names)), names, rotation=25, ha="right", fontsize=8)
-    ax.set_yscale("log")
-    ax.set_ylabel("leader RMSE after 5 s (mm)")
+    if axis_scale(np.concatenate([m, ci.ravel()])) == "log":
+        ax.set_yscale("log")
+        ax.set_ylabel("leader RMSE after 5 s (mm, log axis)")
+    else:
+        ax.set_ylim(bottom=0)
+        ax.set_ylabel("leader RMSE after 5 s (mm)")
     ax.set_title(
         f"{len(res['seeds'])} evaluation seeds: mean and 95% CI "
         "(blue: comparators, grey: privileged, green: trained runs)",

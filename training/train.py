@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import pickle
+import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -195,6 +196,22 @@ def load_model(cls, path: Path, **kw):
         raise ValueError(f"model file {path} is damaged or not an SB3 model ({exc!r})") from None
 
 
+#: s between progress lines when no progress bar is drawn (stdout not a terminal)
+PROGRESS_EVERY_S = 30.0
+
+#: what each number of summary.json means
+SUMMARY_DEFINITIONS = {
+    "num_timesteps": "env steps trained in all (PPO stops at a whole rollout, n_steps x "
+    "num_envs, so it may pass total_steps)",
+    "wall_time_s": "s of this call's training loop: rollouts, updates, the periodic "
+    "validation and checkpoints",
+    "validation_time_s": "s of that spent in the periodic validation episodes",
+    "steps_per_s": "env steps trained by this call / wall_time_s (validation included)",
+    "train_steps_per_s": "env steps trained by this call / (wall_time_s - validation_time_s)",
+    "best_val_rmse": "m, the best validation score (mean episode RMSE on val_seeds)",
+}
+
+
 def train(
     cfg: TrainConfig, *, resume: bool = False, force: bool = False, log=print
 ) -> dict[str, Any]:
@@ -245,6 +262,17 @@ def train(
         _atomic_bytes(out / "config.json", json.dumps(cfg.to_dict(), indent=2).encode())
 
     off_policy = cfg.algo in ("sac", "td3")
+    remaining = cfg.total_steps - model.num_timesteps
+    rollout = 0 if off_policy else int(model.n_steps * model.n_envs)
+    if rollout and remaining > 0 and remaining % rollout:
+        runs_to = model.num_timesteps + -(-remaining // rollout) * rollout
+        log(
+            f"total_steps={cfg.total_steps:,} is not a multiple of the rollout "
+            f"(n_steps x num_envs = {model.n_steps} x {model.n_envs} = {rollout:,} env steps): "
+            f"{cfg.algo.upper()} collects whole rollouts and stops at {runs_to:,}"
+        )
+    show_progress = not (cfg.progress_bar and sys.stdout.isatty())
+    val_time = 0.0
 
     class Periodic(BaseCallback):
         def __init__(self):
@@ -253,13 +281,23 @@ def train(
                 model.num_timesteps // cfg.checkpoint_every + 1
             ) * cfg.checkpoint_every
             self.next_eval = (model.num_timesteps // cfg.eval_every + 1) * cfg.eval_every
+            self.t_start = self.last_line = time.perf_counter()
+            self.n_start = model.num_timesteps
 
         def _on_step(self) -> bool:
-            nonlocal best
+            nonlocal best, val_time
             t = self.model.num_timesteps
+            now = time.perf_counter()
+            if show_progress and now - self.last_line >= PROGRESS_EVERY_S:
+                self.last_line = now
+                rate = (t - self.n_start) / max(now - self.t_start, 1e-9)
+                log(f"step {t:,}/{cfg.total_steps:,} ({100 * t / cfg.total_steps:.0f} %), "
+                    f"{rate:,.0f} env steps/s")  # fmt: skip
             if t >= self.next_eval:
                 self.next_eval += cfg.eval_every
+                v0 = time.perf_counter()
                 score = validate(self.model, venv, cfg)
+                val_time += time.perf_counter() - v0
                 history.append({"step": int(t), "val_rmse": score})
                 self.logger.record("eval/val_rmse", score)
                 if score < best:
@@ -276,7 +314,7 @@ def train(
                 )
             return True
 
-    remaining = cfg.total_steps - model.num_timesteps
+    start_steps = int(model.num_timesteps)
     t0 = time.perf_counter()
     if remaining > 0:
         model.learn(
@@ -293,13 +331,19 @@ def train(
         best = final_score
         _save_model(model, out / "best", venv, False)
     history.append({"step": int(model.num_timesteps), "val_rmse": final_score})
+    trained = int(model.num_timesteps) - start_steps
     summary = {
         "num_timesteps": int(model.num_timesteps),
         "total_steps": cfg.total_steps,
         "wall_time_s": wall,
-        "steps_per_s": (remaining / wall) if remaining > 0 and wall > 0 else None,
+        "validation_time_s": val_time,
+        "steps_per_s": (trained / wall) if trained > 0 and wall > 0 else None,
+        "train_steps_per_s": (
+            trained / (wall - val_time) if trained > 0 and wall > val_time else None
+        ),
         "best_val_rmse": best,
         "history": history,
+        "definitions": SUMMARY_DEFINITIONS,
     }
     _atomic_bytes(out / "summary.json", json.dumps(summary, indent=2).encode())
     _save_model(model, ckpt, venv, off_policy)

@@ -19,6 +19,11 @@ from wmrf_env._validation import parse_seeds, validate_seeds
 def cmd_paper(args: argparse.Namespace) -> int:
     from baselines import paper
 
+    if args.list:
+        print("wmrf paper variants (each runs with and without compensation):")
+        for v in paper.VARIANTS:
+            print(f"  {v.name:<16} {v.description}")
+        return 0
     variants = tuple(args.variants.split(",")) if args.variants else paper.VARIANT_NAMES
     if "paper" not in variants:
         variants = ("paper",) + variants
@@ -71,7 +76,9 @@ def cmd_paper(args: argparse.Namespace) -> int:
         from baselines.plots import paper_figures
 
         print("writing figures ...", file=sys.stderr, flush=True)
-        files += paper_figures(runs["paper"]["with"][0], runs["paper"]["without"][0], out)
+        kv = runs.get("small_Kv")
+        small = None if kv is None else (kv["with"][0], kv["without"][0])
+        files += paper_figures(runs["paper"]["with"][0], runs["paper"]["without"][0], out, small)
     if args.json:
         print(json.dumps(payload, indent=2))
         return 0
@@ -198,7 +205,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 HELP = {
     "backend": "local: a process pool on this machine; ray: Ray tasks (a local instance, or the "
     "cluster at --address)",
-    "variants": "comma-separated sensitivity variants (default: all); 'paper' always runs",
+    "variants": "comma-separated sensitivity variants (default: all; --list names them); "
+    "'paper' always runs",
     "set": "override a config field (JSON value; dotted keys for nested fields)",
     "resume": "continue from out_dir/checkpoint (losing at most one interval); every setting "
     "must equal the run's config.json",
@@ -211,11 +219,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="wmrf", description="wmrf-env command line")
     p.add_argument("--version", action="version", version=f"wmrf-env {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    pp = sub.add_parser("paper", help="reproduce the paper's Section 4 (figures, metrics, claims)")
+    pp = sub.add_parser(
+        "paper",
+        help="reproduce the paper's Section 4 (figures, metrics, claims)",
+        description="Run the paper's 40 s scenario with and without compensation, and the "
+        "sensitivity variants (--list shows them), then write metrics.json, claims.md and "
+        "the figures.",
+    )
     pp.add_argument("--out", default="results/paper", help="output folder (default results/paper)")
     pp.add_argument("--json", action="store_true", help="print the metrics JSON to stdout")
     pp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     pp.add_argument("--variants", default="", help=HELP["variants"])
+    pp.add_argument("--list", action="store_true", help="list the variants and exit")
     pp.set_defaults(func=cmd_paper)
     pt = sub.add_parser(
         "train",

@@ -116,3 +116,16 @@ def bootstrap_ci(
     if stat is None:
         stat = lambda a: a.mean(axis=-1)
     return stratified_bootstrap_ci([x], stat, n_boot, seed, confidence)
+
+
+def axis_scale(values: np.ndarray, span: float = 20.0) -> str:
+    """``"log"`` where the positive finite ``values`` span more than ``span``x, else ``"linear"``.
+
+    A linear axis from zero shows differences of a few per cent as they are; a log axis only
+    where one axis must hold values orders of magnitude apart.
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size == 0 or v.max() <= span * v.min():
+        return "linear"
+    return "log"

@@ -31,7 +31,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from wmrf_env.config import FormationConfig
-from wmrf_env.envs.core import FOLLOWER_OBS, LEADER_OBS, OBS_LIMIT, FormationTask
+from wmrf_env.envs.core import (
+    FOLLOWER_OBS,
+    LEADER_OBS,
+    OBS_LIMIT,
+    TERMINATION_CODES,
+    FormationTask,
+)
 from wmrf_env.envs.formation_env import LeaderTrackingEnv, _resolve_config, v0_defaults
 
 View = Literal["leader", "formation"]
@@ -121,10 +127,10 @@ class FormationVectorEnv(VectorEnv):
         if self.task.n:
             info["formation_error"] = eng.formation_error().copy()
             info["leader_age"] = self.task.link_age().copy()  # s, the followers' leader state
-        if reasons is not None:
-            r = np.array(reasons, dtype=object)
-            info["termination_reason"] = r
-            info["_termination_reason"] = r != ""
+        r = np.array([""] * self.num_envs if reasons is None else reasons, dtype=object)
+        info["termination_code"] = np.array([TERMINATION_CODES[x] for x in r], dtype=np.int64)
+        info["termination_reason"] = r
+        info["_termination_reason"] = r != ""
         return info
 
     def _reset_rows(self, rows: np.ndarray) -> None:

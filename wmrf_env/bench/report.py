@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from wmrf_env.bench.metrics import SCALARS, TIMING, aggregate
+from wmrf_env.stats import axis_scale
 
 OVERALL = "held_out"  # pseudo-scenario: all held-out scenarios pooled (stratified)
 POOLED_METRICS = ("leader_rmse", "formation_rmse", "effort", "failed")
@@ -411,7 +412,12 @@ def summary_screen(result: dict) -> str:
 
 # -- plots -------------------------------------------------------------------------------------
 def plot(result: dict) -> bytes | None:
-    """``summary.png``: IQM [95 % CI] of four metrics per scenario and controller."""
+    """``summary.png``: IQM [95 % CI] of four metrics per scenario and controller.
+
+    Axes are in the tables' units (mm, N², failure rate), linear from zero unless a panel's
+    values span more than 20x (then log, said in its label); a failure panel with no failure
+    says so.
+    """
     try:
         import matplotlib
 
@@ -422,15 +428,16 @@ def plot(result: dict) -> bytes | None:
     idx = {(r["controller"], r["scenario"], r["metric"]): r for r in result["aggregates"]}
     scen, ctrls = result["scenarios"], result["controllers"]
     panels = (
-        ("leader_rmse", "leader RMSE (m)", True, "iqm"),
-        ("formation_rmse", "formation RMSE (m)", True, "iqm"),
-        ("effort", "effort (N²)", True, "iqm"),
-        ("failed", "failure rate", False, "mean"),
+        ("leader_rmse", "leader RMSE (mm)", 1e3, "iqm"),
+        ("formation_rmse", "formation RMSE (mm)", 1e3, "iqm"),
+        ("effort", "effort (N²)", 1.0, "iqm"),
+        ("failed", "failure rate", 1.0, "mean"),
     )
     fig, axes = plt.subplots(4, 1, figsize=(max(8, 1.1 * len(scen) + 3), 11), sharex=True)
     x = np.arange(len(scen))
     width = 0.8 / max(len(ctrls), 1)
-    for ax, (metric, label, log, stat) in zip(axes, panels):
+    for ax, (metric, label, unit, stat) in zip(axes, panels):
+        values: list[np.ndarray] = []
         for j, c in enumerate(ctrls):
             ys, los, his = [], [], []
             for s in scen:
@@ -443,7 +450,8 @@ def plot(result: dict) -> bytes | None:
                     ci = [np.nan, np.nan]
                 los.append(ci[0])
                 his.append(ci[1])
-            y, lo, hi = (np.asarray(a, dtype=float) for a in (ys, los, his))
+            y, lo, hi = (unit * np.asarray(a, dtype=float) for a in (ys, los, his))
+            values += [y, lo, hi]
             xs = x - 0.4 + width * (j + 0.5)
             if metric == "failed":
                 ax.bar(xs, y, width, label=c)
@@ -457,11 +465,17 @@ def plot(result: dict) -> bytes | None:
                     capsize=2,
                     label=c,
                 )
-        ax.set_ylabel(label)
-        if log:
+        scale = "linear" if metric == "failed" else axis_scale(np.concatenate(values))
+        ax.set_ylabel(label[:-1] + ", log axis)" if scale == "log" else label)
+        if scale == "log":
             ax.set_yscale("log")
-        else:
+        elif metric == "failed":
             ax.set_ylim(0, 1.05)
+            if not np.any(np.nan_to_num(np.concatenate(values)) > 0):
+                ax.text(0.5, 0.5, "no failures in any cell", transform=ax.transAxes,
+                        ha="center", va="center", fontsize=11, color="0.3")  # fmt: skip
+        else:
+            ax.set_ylim(bottom=0)
         ax.grid(True, which="both", alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.suptitle(f"{result['suite']}: IQM and 95 % CI over seeds (failure rate: mean)", y=0.995)

@@ -39,6 +39,10 @@ def check_action(name: str, a, shape: tuple[int, ...]) -> np.ndarray:
     return arr
 
 
+#: ``infos[agent]["termination_code"]``: why an episode terminated (0: it did not)
+TERMINATION_CODES = {"": 0, "leader_diverged": 1, "formation_lost": 2, "non_finite_state": 3}
+
+
 class FormationTask:
     """Engine + action scaling + observations + rewards + termination, batched over B envs."""
 
@@ -208,7 +212,12 @@ class FormationTask:
         return np.zeros(self.B) if self.link is None else self.link.age
 
     def infos(self, reasons: list[str] | None = None) -> list[dict[str, dict]]:
-        """Per env: agent -> info dict (true disturbance, errors, applied inputs)."""
+        """Per env: agent -> info dict (true disturbance, errors, applied inputs).
+
+        Every step (and reset) carries the same keys for every agent of a role, numpy values
+        only: ``termination_code`` (``TERMINATION_CODES``, 0 while running) and
+        ``termination_reason`` (its name, ``""`` while running) included.
+        """
         eng = self.engine
         e = eng.leader_error()
         X = eng.formation()
@@ -217,31 +226,35 @@ class FormationTask:
         age = self.link_age()
         out = []
         for b in range(self.B):
+            reason = "" if reasons is None else reasons[b]
+            end = {
+                "termination_code": np.int64(TERMINATION_CODES[reason]),
+                "termination_reason": reason,
+            }
             d = {
                 "leader_0": {
-                    "t": float(eng.t[b]),
+                    "t": np.float64(eng.t[b]),
                     "tracking_error": e[b].copy(),
                     "disturbance": st.leader_F[b].copy(),
                     "applied_input": st.leader_u[b].copy(),
                     "command": self.lscale.to_physical(self.prev_action[b, 0]),
                     "F_hat": eng.leader_estimate()[b].copy(),
-                    "action_clipped": bool(self.clipped[b, 0]),
+                    "action_clipped": np.bool_(self.clipped[b, 0]),
+                    **end,
                 }
             }
             for i in range(self.n):
                 d[f"follower_{i}"] = {
-                    "t": float(eng.t[b]),
+                    "t": np.float64(eng.t[b]),
                     "formation": X[b, i].copy(),
                     "formation_error": fe[b, i].copy(),
                     "disturbance": st.follower_F[b, i].copy(),
                     "applied_input": st.follower_u[b, i].copy(),
                     "command": self.fscale.to_physical(self.prev_action[b, 1 + i]),
-                    "action_clipped": bool(self.clipped[b, 1 + i]),
-                    "leader_age": float(age[b]),
+                    "action_clipped": np.bool_(self.clipped[b, 1 + i]),
+                    "leader_age": np.float64(age[b]),
+                    **end,
                 }
-            if reasons is not None and reasons[b]:
-                for v in d.values():
-                    v["termination_reason"] = reasons[b]
             out.append(d)
         return out
 
