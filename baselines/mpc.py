@@ -64,7 +64,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 import wmrf_env._compiled as _compiled
-from baselines._mpc_kernels import condense_qp
+from baselines._mpc_kernels import condense_qp, daqp_arrays, post_solve
 from wmrf_env._validation import (
     as_spd_matrix,
     check_int,
@@ -92,6 +92,10 @@ STATUS_SOLVED, STATUS_UNSOLVED = 1, 11
 #: Statuses whose primal solution is used (checked finite, then projected onto the input box).
 ACCEPTED_STATUSES = frozenset({1, 2})
 _ACCEPTED = np.array(sorted(ACCEPTED_STATUSES))
+
+
+#: fallback labels of the diagnostics by post_solve's code
+_FALLBACK_LABELS = np.array(["", "shifted_plan", "safe_stop"], dtype=object)
 
 
 def _accepted(status: np.ndarray) -> np.ndarray:
@@ -586,21 +590,23 @@ class DAQPBackend(QPBackend):
         bl_all = np.ascontiguousarray(qp.l[rows][:, self.order])
         H_all = np.ascontiguousarray(qp.P[rows])
         q_all = np.ascontiguousarray(qp.q[rows])
-        solve, it = daqp.solve, self.max_iter
         for r in range(len(rows)):
-            t0 = time.perf_counter()
-            try:
-                x, _, flag, info = solve(
-                    H_all[r], q_all[r], A_all[r], bu_all[r], bl_all[r], iter_limit=it
-                )
-                res.status[r] = DAQP_STATUS.get(int(flag), STATUS_UNSOLVED)
-                res.x[r] = x
-                res.iterations[r] = int(info["iterations"])
-                res.solve_time[r] = float(info["setup_time"]) + float(info["solve_time"])
-            except Exception:
-                res.status[r] = STATUS_EXCEPTION
-            res.wall_time[r] = time.perf_counter() - t0
+            _daqp_solve(res, r, H_all[r], q_all[r], A_all[r], bu_all[r], bl_all[r], self.max_iter)
         return res
+
+
+def _daqp_solve(res: QPResult, r: int, H, f, A, bu, bl, iter_limit: int) -> None:
+    """One DAQP solve into row ``r`` of ``res`` (status, x, iterations, solver and wall time)."""
+    t0 = time.perf_counter()
+    try:
+        x, _, flag, info = daqp.solve(H, f, A, bu, bl, iter_limit=iter_limit)
+        res.status[r] = DAQP_STATUS.get(int(flag), STATUS_UNSOLVED)
+        res.x[r] = x
+        res.iterations[r] = int(info["iterations"])
+        res.solve_time[r] = float(info["setup_time"]) + float(info["solve_time"])
+    except Exception:
+        res.status[r] = STATUS_EXCEPTION
+    res.wall_time[r] = time.perf_counter() - t0
 
 
 #: The QP backends by ``MPCConfig.solver``.
@@ -692,6 +698,7 @@ class BatchedMPC:
         cfg, nz, Q, A = self.config, self.nz, self.Q, self.A
         self._lo = np.empty((Q, self.n_rows))
         self._hi = np.empty((Q, self.n_rows))
+        self._du_max = np.array(cfg.du_max, dtype=float)
         du_max = np.tile(cfg.du_max, cfg.Nc)
         self._lo[:, A.du_rows], self._hi[:, A.du_rows] = -du_max, du_max
         if self.soft_outputs:
@@ -710,6 +717,13 @@ class BatchedMPC:
         """
         act = np.ones(self.Q, dtype=bool) if active is None else np.asarray(active, dtype=bool)
         rows = np.flatnonzero(act)
+        if (
+            _compiled.ENABLED
+            and self._qdiag is not None
+            and type(self.backend) is DAQPBackend  # a substituted backend takes the general path
+            and not self._use_shortcut(len(rows))
+        ):
+            return self._solve_compiled(p, act, rows, active is None)
         qp, free = self._build_qp(p, rows)
         sol = QPResult.empty(self.Q, self.nvar)
         bad = ~_finite_data(qp, rows)
@@ -742,6 +756,67 @@ class BatchedMPC:
             group=self.Q if active is None else 1,
         )
         return np.where(act[:, None], cmd, p.u_prev)
+
+    def _solve_compiled(
+        self, p: _Period, act: np.ndarray, rows: np.ndarray, all_rows: bool
+    ) -> np.ndarray:
+        """:meth:`_solve` with DAQP and no shortcut, its numpy work in compiled kernels.
+
+        The same QPs (built by ``condense_qp`` and ``daqp_arrays`` in DAQP's layout), the
+        same per-QP DAQP calls, and the same fallbacks and projection (``post_solve``).
+        """
+        cfg, Q, nz, nvar = self.config, self.Q, self.nz, self.nvar
+        ny, soft = 3 * cfg.Np, self.soft_outputs
+        f64 = lambda a: np.ascontiguousarray(a, dtype=float)
+        u_prev = f64(p.u_prev)
+        xbar = np.concatenate([p.x_err, u_prev], axis=-1)
+        Psi, free = np.empty((Q, ny, nz)), np.empty((Q, ny))
+        Hz, gz = np.empty((Q, nz, nz)), np.empty((Q, nz))
+        condense_qp(
+            f64(p.A_T), f64(p.B_T), f64(p.w_T), xbar, cfg.Np, cfg.Nc, self._qdiag, self._Rbar,
+            Psi, free, Hz, gz,
+        )  # fmt: skip
+        n_gen = self.n_rows - nvar
+        H, f = np.empty((Q, nvar, nvar)), np.empty((Q, nvar))
+        A, bu, bl = (
+            np.empty((Q, n_gen, nvar)),
+            np.empty((Q, self.n_rows)),
+            np.empty((Q, self.n_rows)),
+        )
+        finite = np.empty(Q, dtype=np.bool_)
+        y_lo = f64(p.y_lo) if soft else np.zeros((Q, 3))
+        y_hi = f64(p.y_hi) if soft else np.zeros((Q, 3))
+        u_lo, u_hi = f64(p.u_lo), f64(p.u_hi)
+        daqp_arrays(
+            Psi, free, Hz, gz, u_lo - u_prev, u_hi - u_prev, y_lo, y_hi, self._du_max,
+            cfg.Np, cfg.Nc, soft, float(cfg.slack_weight), H, f, A, bu, bl, finite,
+        )  # fmt: skip
+        sol = QPResult.empty(Q, nvar)
+        it = cfg.max_iter
+        for r in rows:
+            if finite[r]:
+                _daqp_solve(sol, r, H[r], f[r], A[r], bu[r], bl[r], it)
+            else:  # never handed to the solver (as _solve): its own status, then fallbacks
+                sol.status[r] = STATUS_NON_FINITE
+        cmd, pred, slack = np.empty((Q, 2)), np.empty((Q, ny)), np.empty(Q)
+        label, moved = np.empty(Q, dtype=np.int64), np.empty(Q, dtype=np.bool_)
+        post_solve(
+            sol.x, _accepted(sol.status), act, self._plan, self._has_plan, self._plan_age,
+            u_prev, f64(p.u_stop), u_lo, u_hi, self._du_max, Psi, free, soft,
+            cmd, pred, slack, label, moved,
+        )  # fmt: skip
+        self.last_predictions = pred.reshape(Q, cfg.Np, 3)
+        self.last_slacks = slack
+        self.diagnostics.record(
+            sol.status[rows].tolist(),
+            sol.iterations[rows].tolist(),
+            sol.solve_time[rows].tolist(),
+            sol.wall_time[rows].tolist(),
+            _FALLBACK_LABELS[label[rows]].tolist(),
+            moved[rows].tolist(),
+            group=Q if all_rows else 1,
+        )
+        return cmd
 
     def _build_qp(self, p: _Period, rows: np.ndarray) -> tuple[QP, np.ndarray]:
         """The condensed QPs (16)-(18) to solve for QPs ``rows``, and the free response of all Q.

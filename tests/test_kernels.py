@@ -250,3 +250,64 @@ def test_the_compiled_condensing_is_the_numpy_condensing(monkeypatch, kind):
     on, off = _both(monkeypatch, build)
     for a, b in zip(on, off):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["leader", "follower"])
+def test_the_compiled_mpc_step_is_the_numpy_step_with_failures_and_masks(monkeypatch, kind):
+    """Q = 3 MPCs over 14 periods with DAQP failing on a schedule (exceptions and an
+    unsolved flag), a NaN state, active masks and an override: commands, plans, predictions
+    and every diagnostic record of the compiled step equal the numpy step's."""
+    import baselines.mpc as M
+
+    Q = 3
+    fails = {(0, 2), (2, 0), (3, 0), (4, 1), (6, 2), (7, 0), (8, 0), (9, 0)}  # (period, QP)
+    real = M.daqp.solve
+
+    def run():
+        calls = iter(range(10_000))
+        state = {"k": 0}
+
+        def flaky(H, f, A, bu, bl, **kw):
+            i = next(calls) % Q
+            if (state["k"], i) in fails:
+                if state["k"] % 2:
+                    raise RuntimeError("forced")
+                x, fval, _, info = real(H, f, A, bu, bl, **kw)
+                return x, fval, -3, info  # DAQP's "not solved" flag
+            return real(H, f, A, bu, bl, **kw)
+
+        monkeypatch.setattr(M.daqp, "solve", flaky)
+        if kind == "leader":
+            mpc = M.BatchedLeaderMPC(batch=Q)
+        else:
+            mpc = M.BatchedFollowerMPC(np.array([[1.0, 2.5, 0.0], [1.2, -2.4, 0.1]]), batch=Q)
+        g = np.random.default_rng(9)
+        out = []
+        for k in range(14):
+            state["k"] = k
+            active = None if k % 3 else np.array([True, k % 2 == 0, True])
+            if kind == "leader":
+                pose = g.normal(size=(Q, 3))
+                if k == 5:
+                    pose[1, 0] = np.nan
+                ref = g.normal(size=(Q, 3))
+                cmd = mpc(pose, ref, g.uniform(0.5, 2, (Q, 2)), 0.1, active=active)
+            else:
+                X = np.array([1.0, 2.5, 0.0]) + 0.2 * g.normal(size=(Q, 2, 3))
+                if k == 5:
+                    X[1, 0, 0] = np.nan
+                cmd = mpc(X, g.uniform(0.5, 2, (Q, 2)), 0.1, active=active)
+            if k == 10:
+                mpc.override(np.array([True, False, True] * (mpc.Q // Q)), np.zeros((mpc.Q, 2)))
+            out += [cmd, mpc._plan.copy(), mpc._has_plan.copy(), mpc._plan_age.copy()]
+            out.append(np.nan_to_num(mpc.last_predictions, nan=7.0))
+        d = mpc.diagnostics
+        monkeypatch.setattr(M.daqp, "solve", real)
+        return out, (d.status, d.iterations, d.fallback, d.projections)
+
+    (a, da), (b, db) = _both(monkeypatch, run)
+    for x, y in zip(a, b):  # the QP data agree to rounding; DAQP's solutions carry it x1e3
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9)
+    assert da[0] == db[0] and da[2:] == db[2:]  # statuses, fallbacks, projections exactly
+    assert {"shifted_plan", "safe_stop"} <= set(da[2])  # both fallbacks were exercised
+    assert -2 in da[0]  # the NaN state: non_finite_data, never handed to DAQP
