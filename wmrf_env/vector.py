@@ -93,6 +93,7 @@ class FormationVectorEnv(VectorEnv):
         self.view = view
         self.autoreset = autoreset_mode
         self.metadata = dict(self.metadata, autoreset_mode=AUTORESET[autoreset_mode])
+        self._max_episode_steps = max_episode_steps
         self.task = FormationTask(cfg, self.num_envs)
         if max_episode_steps is not None:  # from the registration; episode_seconds also applies
             self.task.max_steps = min(self.task.max_steps, int(max_episode_steps))
@@ -221,6 +222,22 @@ class FormationVectorEnv(VectorEnv):
         else:
             obs = self._obs()
         return obs, rewards, term, trunc, infos
+
+    def as_sb3(self):
+        """A Stable-Baselines3 ``VecEnv`` with this env's settings (a new env, not this one).
+
+        SB3 does not take a Gymnasium ``VectorEnv`` (it reports that it "expects OpenAI
+        Gym"); this gives :class:`~wmrf_env.sb3.FormationSB3VecEnv` with the same
+        ``num_envs``, ``view``, config and time limit, with SB3's same-step autoreset.
+        """
+        from wmrf_env.sb3 import FormationSB3VecEnv
+
+        return FormationSB3VecEnv(
+            self.num_envs,
+            view=self.view,
+            config=self.config,
+            max_episode_steps=self._max_episode_steps,
+        )
 
     def full_state(self) -> np.ndarray:
         """Global states (B, S) in float64, as ``FormationParallelEnv.full_state()``."""
