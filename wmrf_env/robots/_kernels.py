@@ -66,7 +66,7 @@ def _time_terms(leaves, tp, b, ch, t):
 
 
 @_jit
-def leader_period_kernel(
+def _leader_period(
     robot,  # (B, 6) in/out
     E,  # (B, 2) in/out
     F_hat,  # (B, 2) in/out
@@ -96,8 +96,8 @@ def leader_period_kernel(
     has_cv,
     scale,  # (B,) batch scale of a ScaledDisturbance; used when has_scale
     has_scale,
-    logs,  # 7 arrays (n, B, 2) in LOG_KEYS order, written where log_on[i]
-    log_on,  # (7,) bools
+    logbuf,  # (K, n, B, 2): log key i (LOG_KEYS order) goes to logbuf[logidx[i]]
+    logidx,  # (7,) ints, -1 where key i is not logged
 ):
     B = robot.shape[0]
     h = dt
@@ -190,20 +190,20 @@ def leader_period_kernel(
             if has_scale:
                 F0 = F0 * scale[b]
                 F1 = F1 * scale[b]
-            if log_on[0]:
-                logs[0][j, b, 0], logs[0][j, b, 1] = u0, u1
-            if log_on[1]:
-                logs[1][j, b, 0], logs[1][j, b, 1] = ur0, ur1
-            if log_on[2]:
-                logs[2][j, b, 0], logs[2][j, b, 1] = s0, s1
-            if log_on[3]:
-                logs[3][j, b, 0], logs[3][j, b, 1] = Fh0, Fh1
-            if log_on[4]:
-                logs[4][j, b, 0], logs[4][j, b, 1] = F0, F1
-            if log_on[5]:
-                logs[5][j, b, 0], logs[5][j, b, 1] = v, w
-            if log_on[6]:
-                logs[6][j, b, 0], logs[6][j, b, 1] = vd0, vd1
+            if logidx[0] >= 0:
+                logbuf[logidx[0], j, b, 0], logbuf[logidx[0], j, b, 1] = u0, u1
+            if logidx[1] >= 0:
+                logbuf[logidx[1], j, b, 0], logbuf[logidx[1], j, b, 1] = ur0, ur1
+            if logidx[2] >= 0:
+                logbuf[logidx[2], j, b, 0], logbuf[logidx[2], j, b, 1] = s0, s1
+            if logidx[3] >= 0:
+                logbuf[logidx[3], j, b, 0], logbuf[logidx[3], j, b, 1] = Fh0, Fh1
+            if logidx[4] >= 0:
+                logbuf[logidx[4], j, b, 0], logbuf[logidx[4], j, b, 1] = F0, F1
+            if logidx[5] >= 0:
+                logbuf[logidx[5], j, b, 0], logbuf[logidx[5], j, b, 1] = v, w
+            if logidx[6] >= 0:
+                logbuf[logidx[6], j, b, 0], logbuf[logidx[6], j, b, 1] = vd0, vd1
             # RK4 of (2)+(22) with u, F held (dynamics.step_robot, method="rk4")
             a0 = (u0 - F0) / P0
             a1 = (u1 - F1) / P1
@@ -259,3 +259,22 @@ def kinematic_kernel(pose, vel, dt, d, substeps):
             y = y + (h / 6.0) * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
             th = th + (h / 6.0) * (w + 2.0 * w + 2.0 * w + w)
         pose[m, 0], pose[m, 1], pose[m, 2] = x, y, th
+
+
+@_jit
+def leader_period_kernel(state, inp, gains, fpars, ipars, F_time, leaves, tp, logbuf, logidx):
+    """:func:`_leader_period` on packed arrays: numba's call overhead is per argument.
+
+    ``state`` (B, 10) in/out: robot (6), E (2), F_hat (2); ``inp`` (B, 19):
+    z_d0 (2), vd_prev (2), slope (2), torque offset (2), actuator limit (2), d (1), inertia
+    diagonal (2), t0 (1), scale (1), coulomb (2), viscous (2); ``fpars``: dt, phi, cv_eps,
+    u_max (2); ``ipars``: n, adaptation, anti-windup mode, has u_max, has offset, time mode,
+    has Coulomb/viscous, has scale.
+    """
+    _leader_period(
+        state[:, 0:6], state[:, 6:8], state[:, 8:10], inp[:, 0:2], inp[:, 2:4], inp[:, 4:6],
+        ipars[0], fpars[0], gains, fpars[1], ipars[1] != 0, ipars[2], fpars[3:5], ipars[3] != 0,
+        inp[:, 6:8], ipars[4] != 0, inp[:, 8:10], inp[:, 10], inp[:, 11:13], inp[:, 13],
+        ipars[5], F_time, leaves, tp, inp[:, 15:19], fpars[2], ipars[6] != 0, inp[:, 14],
+        ipars[7] != 0, logbuf, logidx,
+    )  # fmt: skip

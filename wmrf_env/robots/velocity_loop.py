@@ -228,7 +228,9 @@ def compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
 
 
 _NO_LOG = np.empty((0, 0, 2))
+_NO_LOGBUF = np.empty((0, 0, 0, 2))
 _NO_LEAVES = np.zeros((0, 3), dtype=np.int64)
+_NO_TP = np.zeros((1, 2, 1, 3))
 
 
 def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
@@ -281,17 +283,40 @@ def _compiled_period(
     robot0, ctrl, z_d0, vd_prev = loop
     batch = robot0.shape[:-1]
     B = int(np.prod(batch, dtype=int))
-    rows = lambda a, w: _c_array(a, batch + (w,)).reshape(B, w)
     slope = (np.asarray(vd_new, dtype=float) - vd_prev) / T  # eq. (20), as ramp()
-    robot = rows(robot0, 6).copy()
-    E = rows(ctrl.E, 2).copy()
-    F_hat = rows(ctrl.F_hat, 2).copy()
     cfg = atsmc.config
-    umax = np.full(2, np.inf) if atsmc.u_max is None else np.array(atsmc.u_max, float)
-    lim = np.inf if actuator_limit is None else actuator_limit
-    off = np.zeros((1, 2)) if torque_offset is None else rows(torque_offset, 2)
-    pd = _c_array(plant.d, batch).reshape(B)
-    F_time, leaves, tp, mode = _NO_LOG, _NO_LEAVES, np.zeros((1, 2, 1, 3)), 0
+    state = np.empty((B, 10))
+    state[:, 0:6] = np.reshape(robot0, (B, 6))
+    state[:, 6:8] = np.reshape(ctrl.E, (-1, 2))
+    state[:, 8:10] = np.reshape(ctrl.F_hat, (-1, 2))
+    inp = np.empty((B, 19))
+
+    def col(a, lo: int, w: int) -> None:
+        """Columns ``lo:lo + w`` of ``inp``: ``a`` per robot (batch shape) or shared."""
+        a = np.asarray(a, dtype=float)
+        try:
+            if w == 1:
+                inp[:, lo] = a.reshape(-1) if a.ndim else a
+            else:
+                inp[:, lo : lo + w] = a.reshape(-1, w) if a.ndim > 1 else a
+        except ValueError:  # partly broadcast batch axes
+            shape = batch + (w,) if w > 1 else batch
+            inp[:, lo : lo + w] = np.broadcast_to(a, shape).reshape(B, w)
+
+    col(z_d0, 0, 2)
+    col(vd_prev, 2, 2)
+    col(slope, 4, 2)
+    col(0.0 if torque_offset is None else torque_offset, 6, 2)
+    col(np.inf if actuator_limit is None else actuator_limit, 8, 2)
+    col(plant.d, 10, 1)
+    col(plant.inertia_diag, 11, 2)
+    col(t0, 13, 1)
+    col(1.0 if parts.scale is None else parts.scale, 14, 1)
+    inp[:, 15:19] = 0.0
+    if parts.coulomb_viscous is not None:
+        col(parts.coulomb_viscous.coulomb, 15, 2)
+        col(parts.coulomb_viscous.viscous, 17, 2)
+    F_time, leaves, tp, mode = _NO_LOG, _NO_LEAVES, _NO_TP, 0
     if parts.terms is not None:
         if isinstance(parts.source, (PaperDisturbance, NoDisturbance)):
             leaves, tp = _packed_fixed(parts.source, batch)
@@ -303,31 +328,27 @@ def _compiled_period(
         vd_all = vd_prev + slope * tau
         F = parts.time(t0 + tau[..., 0], vd_all)
         F_time, mode = _c_array(F, (n,) + batch + (2,)).reshape(n, B, 2), 1
-    cv = np.zeros((B, 4))
-    if parts.coulomb_viscous is not None:
-        cv[:, 0:2] = rows(parts.coulomb_viscous.coulomb, 2)
-        cv[:, 2:4] = rows(parts.coulomb_viscous.viscous, 2)
-    scale = np.ones(B) if parts.scale is None else _c_array(parts.scale, batch).reshape(B)
-    logs, on = [], np.zeros(7, dtype=np.bool_)
-    for i, key in enumerate(_kernels.LOG_KEYS):
-        sink = None if log is None else log.get(key)
-        if isinstance(sink, np.ndarray):
-            view = sink[log_start : log_start + n]
-            if view.flags.c_contiguous and view.size == n * B * 2 and view.dtype == float:
-                logs.append(view.reshape(n, B, 2))
-                on[i] = True
-                continue
-            raise ValueError(f"log[{key!r}] must be a C-contiguous float array of rows (n, ..., 2)")
-        logs.append(_NO_LOG)
-    _kernels.leader_period_kernel(
-        robot, E, F_hat, rows(z_d0, 2), rows(vd_prev, 2), rows(slope, 2), n, cfg.dt,
-        atsmc.kernel_gains, float(cfg.boundary_layer), bool(cfg.adaptation),
-        _kernels.AW_MODES[cfg.anti_windup], umax, atsmc.u_max is not None,
-        off, torque_offset is not None, rows(lim, 2), pd, rows(plant.inertia_diag, 2),
-        _c_array(t0, batch).reshape(B), mode, F_time, leaves, tp, cv,
-        float(parts.coulomb_viscous.v_eps) if parts.coulomb_viscous else 1.0,
-        parts.coulomb_viscous is not None, scale, parts.scale is not None, tuple(logs), on,
+    cv = parts.coulomb_viscous
+    umax = (np.inf, np.inf) if atsmc.u_max is None else atsmc.u_max
+    fpars = np.array([cfg.dt, cfg.boundary_layer, 1.0 if cv is None else cv.v_eps, *umax])
+    ipars = np.array(
+        [n, cfg.adaptation, _kernels.AW_MODES[cfg.anti_windup], atsmc.u_max is not None,
+         torque_offset is not None, mode, cv is not None, parts.scale is not None],
+        dtype=np.int64,
     )  # fmt: skip
+    sinks = [] if log is None else [(i, log.get(k)) for i, k in enumerate(_kernels.LOG_KEYS)]
+    sinks = [(i, a) for i, a in sinks if isinstance(a, np.ndarray)]
+    logidx = np.full(7, -1, dtype=np.int64)
+    for slot, (i, _) in enumerate(sinks):
+        logidx[i] = slot
+    logbuf = np.empty((len(sinks), n, B, 2)) if sinks else _NO_LOGBUF
+    _kernels.leader_period_kernel(
+        state, inp, atsmc.kernel_gains, fpars, ipars, F_time, leaves, tp, logbuf, logidx
+    )
+    for slot, (_, sink) in enumerate(sinks):
+        sink[log_start : log_start + n] = logbuf[slot].reshape((n,) + sink.shape[1:])
+    robot = state[:, 0:6].copy()
+    E, F_hat = state[:, 6:8].copy(), state[:, 8:10].copy()
     z_end = z_d0 + vd_prev * T + 0.5 * slope * T * T
     return LeaderLoopState(
         robot.reshape(batch + (6,)),
