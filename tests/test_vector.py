@@ -226,8 +226,9 @@ def test_sb3_vecenv_and_shared_followers_smoke():
 
 
 def test_a_vector_env_gives_sb3_its_own_vecenv_with_the_same_settings():
-    """SB3 refuses a Gymnasium VectorEnv with a misleading message; ``as_sb3()`` builds the
-    native VecEnv with the same settings, whose first observations equal the vector env's."""
+    """SB3 refuses a Gymnasium VectorEnv with a misleading message; ``as_sb3(envs)`` builds
+    the native VecEnv with the same settings, whose first observations equal the vector
+    env's."""
     pytest.importorskip("stable_baselines3")
     import gymnasium as gym
     from stable_baselines3 import PPO
@@ -235,10 +236,14 @@ def test_a_vector_env_gives_sb3_its_own_vecenv_with_the_same_settings():
     envs = gym.make_vec(
         "wmrf_env/LeaderTracking-v1", num_envs=3, vectorization_mode="vector_entry_point"
     )
-    venv = envs.as_sb3()
+    from wmrf_env.sb3 import as_sb3
+
+    venv = as_sb3(envs)
     assert venv.num_envs == 3 and venv.venv.config == envs.config and venv.venv.view == "leader"
     assert venv.venv.task.max_steps == envs.task.max_steps
     obs_vec, _ = envs.reset(seed=4)
     venv.seed(4)
     np.testing.assert_array_equal(venv.reset(), obs_vec)
     PPO("MlpPolicy", venv, n_steps=8, batch_size=24, seed=0)  # SB3 accepts it
+    with pytest.raises(TypeError, match="as_sb3 needs a FormationVectorEnv"):
+        as_sb3(venv)

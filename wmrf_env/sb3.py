@@ -106,6 +106,23 @@ class FormationSB3VecEnv(_SameStepSB3):
         )
 
 
+def as_sb3(envs: FormationVectorEnv) -> FormationSB3VecEnv:
+    """An SB3 ``VecEnv`` with the settings of a :class:`~wmrf_env.vector.FormationVectorEnv`.
+
+    SB3 does not take a Gymnasium ``VectorEnv`` (it reports that it "expects OpenAI Gym");
+    this builds a new :class:`FormationSB3VecEnv` (not a view of ``envs``) with the same
+    ``num_envs``, ``view``, config and time limit, with SB3's same-step autoreset.
+    """
+    if not isinstance(envs, FormationVectorEnv):
+        raise TypeError(f"as_sb3 needs a FormationVectorEnv, got {type(envs).__name__}")
+    return FormationSB3VecEnv(
+        envs.num_envs,
+        view=envs.view,
+        config=envs.config,
+        max_episode_steps=envs._max_episode_steps,
+    )
+
+
 def _split_infos(info: dict[str, Any], n: int) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = [{} for _ in range(n)]
     for k, v in info.items():

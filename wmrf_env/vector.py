@@ -223,22 +223,6 @@ class FormationVectorEnv(VectorEnv):
             obs = self._obs()
         return obs, rewards, term, trunc, infos
 
-    def as_sb3(self):
-        """A Stable-Baselines3 ``VecEnv`` with this env's settings (a new env, not this one).
-
-        SB3 does not take a Gymnasium ``VectorEnv`` (it reports that it "expects OpenAI
-        Gym"); this gives :class:`~wmrf_env.sb3.FormationSB3VecEnv` with the same
-        ``num_envs``, ``view``, config and time limit, with SB3's same-step autoreset.
-        """
-        from wmrf_env.sb3 import FormationSB3VecEnv
-
-        return FormationSB3VecEnv(
-            self.num_envs,
-            view=self.view,
-            config=self.config,
-            max_episode_steps=self._max_episode_steps,
-        )
-
     def full_state(self) -> np.ndarray:
         """Global states (B, S) in float64, as ``FormationParallelEnv.full_state()``."""
         return self.task.state64()
