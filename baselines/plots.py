@@ -61,7 +61,7 @@ def fig_trajectory(res: SimResult, title: str, path: Path) -> str:
         ax.plot(*s, "o", color=f"C{j}", mfc="none", ms=8)
         ax.plot(*e, "s", color=f"C{j}", mfc="none", ms=8)
     ax.plot([], [], "o", color="0.3", mfc="none", ms=8, label="start (t = 0)")
-    ax.plot([], [], "s", color="0.3", mfc="none", ms=8, label="end (t = 40 s)")
+    ax.plot([], [], "s", color="0.3", mfc="none", ms=8, label=f"end (t = {res.t[-1]:g} s)")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal")
@@ -231,7 +231,7 @@ def fig_with_without(with_res: SimResult, without_res: SimResult, label: str, pa
     for res, name, style in ((with_res, "with", "C0"), (without_res, "without", "C3")):
         e = np.hypot(res.leader_error[:, 0], res.leader_error[:, 1])
         rho = np.abs(res.formation_error[..., 0]).max(axis=1)
-        m = res.t >= 5.0
+        m = res.t >= min(5.0, float(res.t[-1]))
         peak[name] = float(e[m].max())
         axes[0].plot(res.t, e, style, lw=1.1, label=f"{name} compensation")
         axes[1].plot(res.t, rho, style, lw=1.1, label=f"{name} compensation")
@@ -242,11 +242,12 @@ def fig_with_without(with_res: SimResult, without_res: SimResult, label: str, pa
         ax.legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("t (s)")
     ratio = peak["without"] / max(peak["with"], 1e-12)
-    verdict = (
-        f"compensation reduces it {ratio:.1f}x: the paper's qualitative claim"
-        if ratio >= 2.0
-        else "the two runs nearly coincide: compensation changes little here"
-    )
+    if ratio >= 2.0:
+        verdict = f"compensation reduces it {ratio:.1f}x: the paper's qualitative claim"
+    elif ratio <= 0.5:
+        verdict = f"compensation makes it {1 / ratio:.1f}x larger"
+    else:
+        verdict = "the two runs nearly coincide: compensation changes little here"
     axes[0].set_title(f"With and without compensation, {label}", fontsize=10)
     fig.text(
         0.01, -0.02,

@@ -311,3 +311,18 @@ def test_the_compiled_mpc_step_is_the_numpy_step_with_failures_and_masks(monkeyp
     assert da[0] == db[0] and da[2:] == db[2:]  # statuses, fallbacks, projections exactly
     assert {"shifted_plan", "safe_stop"} <= set(da[2])  # both fallbacks were exercised
     assert -2 in da[0]  # the NaN state: non_finite_data, never handed to DAQP
+
+
+def test_an_empty_sum_of_sinusoids_is_left_to_numpy_and_gives_its_zero(monkeypatch):
+    """K = 0 terms (amp of shape (..., 2, 0)): numpy sums them to 0; the kernel would read
+    past them, so they take the numpy time path, with the same result."""
+    empty = SinusoidDisturbance(np.zeros((2, 0)), np.zeros((2, 0)), np.zeros((2, 0)))
+    dist = SumDisturbance((ConstantDisturbance(np.array([0.3, -0.2])), empty))
+    parts = compile_disturbance(dist)
+    assert parts.terms is None and parts.time is dist
+    a = ATSMC(P.inertia_diag, ATSMCConfig(u_max=(30.0, 30.0), anti_windup="conditional"))
+    rob = initial_robot_state(np.array([0.0, 0.0, 0.1]))
+    loop = LeaderLoopState(rob, a.initial_state(), rob[[3, 2]].copy(), np.zeros(2))
+    run = lambda: leader_period(loop, np.array([1.0, 0.3]), 0.0, 0.1, a, P, dist).robot
+    on, off = _both(monkeypatch, run)
+    np.testing.assert_allclose(on, off, rtol=0, atol=1e-12)

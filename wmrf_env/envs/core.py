@@ -229,7 +229,7 @@ class FormationTask:
             reason = "" if reasons is None else reasons[b]
             end = {
                 "termination_code": np.int64(TERMINATION_CODES[reason]),
-                "termination_reason": reason,
+                "termination_reason": np.str_(reason),
             }
             d = {
                 "leader_0": {

@@ -152,8 +152,8 @@ def _leader_period(
                 u1 = _clip(ur1, -um1, um1)
             else:
                 u0, u1 = ur0, ur1
-            sat0 = u0 != ur0
-            sat1 = u1 != ur1
+            sat0 = has_umax and u0 != ur0  # as ATSMC.control: nothing saturates without u_max
+            sat1 = has_umax and u1 != ur1
             E0 = E0 + dt * Ed0
             E1 = E1 + dt * Ed1
             if adapt:

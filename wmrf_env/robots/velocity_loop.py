@@ -180,11 +180,12 @@ def _leaves(d: Disturbance) -> tuple[Disturbance, ...] | None:
         return ()
     if isinstance(d, PaperDisturbance):
         return _paper_leaves(d)
-    if isinstance(d, _LEAVES):
-        return (d,)
-    if isinstance(d, SumDisturbance) and all(isinstance(t, _LEAVES) for t in d.terms):
-        return d.terms
-    return None
+    terms = (d,) if isinstance(d, _LEAVES) else d.terms if isinstance(d, SumDisturbance) else ()
+    if not terms or not all(isinstance(t, _LEAVES) for t in terms):
+        return None
+    if any(np.shape(getattr(t, "amp", np.zeros(1)))[-1] == 0 for t in terms):
+        return None  # an empty sum of sinusoids or bumps: numpy evaluates it (0)
+    return terms
 
 
 @lru_cache(maxsize=16)
@@ -259,7 +260,7 @@ def _pack_terms(terms, batch: tuple[int, ...], B: int) -> tuple[np.ndarray, np.n
         blocks.append(blk.reshape(B, 2, K, 3))
         k0 += K
     if not blocks:
-        return _NO_LEAVES, np.zeros((B, 2, 1, 3))
+        return _NO_LEAVES.copy(), np.zeros((B, 2, 1, 3))
     tp = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
     return np.array(leaves, dtype=np.int64), np.array(tp, dtype=float, order="C")
 
@@ -336,8 +337,8 @@ def _compiled_period(
          torque_offset is not None, mode, cv is not None, parts.scale is not None],
         dtype=np.int64,
     )  # fmt: skip
-    sinks = [] if log is None else [(i, log.get(k)) for i, k in enumerate(_kernels.LOG_KEYS)]
-    sinks = [(i, a) for i, a in sinks if isinstance(a, np.ndarray)]
+    sinks = [] if log is None else [(i, log[k]) for i, k in enumerate(_kernels.LOG_KEYS)]
+    sinks = [(i, a) for i, a in sinks if not getattr(a, "drops_records", False)]
     logidx = np.full(7, -1, dtype=np.int64)
     for slot, (i, _) in enumerate(sinks):
         logidx[i] = slot

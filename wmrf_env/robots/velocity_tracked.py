@@ -104,5 +104,7 @@ class VelocityTrackedRobot(RobotModel):
 class _NullRows:
     """A log sink that drops what is written to it."""
 
+    drops_records = True  # the compiled path then does not record the key at all
+
     def __setitem__(self, key, value) -> None:
         pass
