@@ -81,6 +81,7 @@ def test_pettingzoo_seed_tests(kw):
 
 def test_pettingzoo_max_cycles_test():
     max_cycles_test(formation_v0)
+    max_cycles_test(formation_v1)
 
 
 def test_time_limit_truncates_every_agent():
