@@ -3,8 +3,6 @@ the field, or handled without leaving the env unusable."""
 
 from __future__ import annotations
 
-import time
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -167,13 +165,23 @@ def test_bad_training_settings_fail_cleanly_and_write_nothing(tmp_path, capsys, 
 
 @pytest.mark.reliability("cli")
 def test_a_ray_address_that_does_not_answer_fails_quickly(tmp_path, capsys):
-    """``--address host:port`` with nothing listening: one line, rc 2, within the 15 s probe
-    (``ray.init`` alone waited without a bound), and no cell runs."""
+    """``--address host:port`` with nothing listening: one line, rc 2, and no cell runs;
+    the probe connects with a bounded timeout (``ray.init`` alone waited without one)."""
     pytest.importorskip("ray")
+    import socket
+
+    seen = []
+    real = socket.create_connection
+
+    def probe(addr, timeout=None, *a, **kw):
+        seen.append((addr, timeout))
+        return real(addr, timeout, *a, **kw)
+
     args = ["bench", "--backend", "ray", "--address", "127.0.0.1:1", "--out", str(tmp_path)]
-    t0 = time.perf_counter()
-    rc = main([*args, "--scenarios", "paper", "--controllers", "reference"])
-    assert rc == 2 and time.perf_counter() - t0 < 60
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(socket, "create_connection", probe)  # the probe of wmrf_env._jobs
+        rc = main([*args, "--scenarios", "paper", "--controllers", "reference"])
+    assert rc == 2 and seen == [(("127.0.0.1", 1), 15.0)]
     err = capsys.readouterr().err
     assert "could not reach the Ray cluster at '127.0.0.1:1'" in err
     assert not list((tmp_path / "cells").glob("*.json"))
