@@ -36,6 +36,8 @@ from contextlib import contextmanager  # noqa: E402
 
 import daqp  # noqa: E402
 import numpy as np  # noqa: E402
+from bench_batched import _timed  # noqa: E402  (benchmarks/ is on the path of a script)
+from bench_envs import _time_parallel  # noqa: E402
 
 from baselines import paper, scenario  # noqa: E402
 from baselines.policy import ReferencePolicy  # noqa: E402
@@ -53,16 +55,6 @@ def kernels(on: bool):
         yield
     finally:
         _compiled.ENABLED = old
-
-
-def _timed(fn, seconds: float) -> float:
-    """Calls per second of ``fn`` over about ``seconds`` (after one warm-up call)."""
-    fn()
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        fn()
-        n += 1
-    return n / (time.perf_counter() - t0)
 
 
 class _Clock:
@@ -122,32 +114,12 @@ def paper_cli_row() -> float:
     return time.perf_counter() - t0
 
 
-def _time_parallel(env, seconds: float) -> float:
-    rng = np.random.default_rng(0)
-    pool = {
-        a: rng.uniform(
-            env.action_space(a).low, env.action_space(a).high, (512,) + env.action_space(a).shape
-        ).astype(np.float32)
-        for a in env.possible_agents
-    }
-    env.reset(seed=0)
-    k = [0]
-
-    def step():
-        if not env.agents:
-            env.reset()
-        env.step({a: pool[a][k[0] % 512] for a in env.agents})
-        k[0] += 1
-
-    return _timed(step, seconds)
-
-
 def single_rows(seconds: float, peers: bool) -> list[tuple]:
     rows = []
     for label, kw in (("default (velocity mode, 1 ms ATSMC)", {}), ("torque mode", TORQUE)):
         for on in (True, False):
             with kernels(on):
-                sps = _time_parallel(formation_v0.parallel_env(**kw), seconds)
+                sps, _ = _time_parallel(formation_v0.parallel_env(**kw), seconds)
             tag = "compiled" if on else "numpy"
             rows.append((f"formation_v0.parallel_env(), {label}, {tag}", sps, 3 * sps))
     if peers:
@@ -162,7 +134,7 @@ def single_rows(seconds: float, peers: bool) -> list[tuple]:
                 from mpe2 import simple_spread_v3 as spread
 
                 name = "simple_spread_v3"
-            sps = _time_parallel(spread.parallel_env(N=3, continuous_actions=True), seconds)
+            sps, _ = _time_parallel(spread.parallel_env(N=3, continuous_actions=True), seconds)
             rows.append((f"mpe2 {mpe2.__version__} {name} (N = 3, continuous)", sps, 3 * sps))
         except ImportError:
             rows.append(("mpe2: not installed (pip install mpe2)", np.nan, np.nan))
@@ -245,6 +217,16 @@ def cold_rows() -> list[tuple]:
     return out
 
 
+def _peer_table(title: str, peer: str, rows: list[tuple]) -> None:
+    """A markdown table of (label, env-steps/s, agent-steps/s) rows with the ratio to the row
+    whose label starts with ``peer``."""
+    ref = next((r[1] for r in rows if r[0].startswith(peer) and np.isfinite(r[1])), None)
+    print(f"{title}\n\n| env | env-steps/s | agent-steps/s | vs {peer} |\n|---|---|---|---|")
+    for label, sps, aps in rows:
+        ratio = f"{sps / ref:.2f}x" if ref and np.isfinite(sps) else "-"
+        print(f"| {label} | {sps:,.0f} | {aps:,.0f} | {ratio} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="wall time per timed row")
@@ -252,6 +234,7 @@ def main() -> None:
     ap.add_argument("--skip-peers", action="store_true", help="no mpe2 / VMAS rows")
     ap.add_argument("--skip-cold", action="store_true", help="no cold-start rows")
     args = ap.parse_args()
+    peers = not args.skip_peers
     import numba
 
     threads = {v: os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")}
@@ -275,22 +258,8 @@ def main() -> None:
         t = paper_cli_row()
     print(f"\n`wmrf paper`'s computation (every variant, with and without compensation, "
           f"{2 * len(paper.VARIANT_NAMES)} runs, no figures): {t:.2f} s\n")  # fmt: skip
-    print("## Single env, random actions\n")
-    print("| env | env-steps/s | agent-steps/s | vs mpe2 |")
-    print("|---|---|---|---|")
-    rows = single_rows(args.seconds, not args.skip_peers)
-    peer = next((r[1] for r in rows if r[0].startswith("mpe2") and np.isfinite(r[1])), None)
-    for label, sps, aps in rows:
-        ratio = f"{sps / peer:.2f}x" if peer and np.isfinite(sps) else "-"
-        print(f"| {label} | {sps:,.0f} | {aps:,.0f} | {ratio} |")
-    print("\n## Batched, B = 1024, random actions\n")
-    print("| env | env-steps/s | agent-steps/s | vs VMAS |")
-    print("|---|---|---|---|")
-    rows = batched_rows(args.seconds, not args.skip_peers)
-    peer = next((r[1] for r in rows if r[0].startswith("VMAS") and np.isfinite(r[1])), None)
-    for label, sps, aps in rows:
-        ratio = f"{sps / peer:.2f}x" if peer and np.isfinite(sps) else "-"
-        print(f"| {label} | {sps:,.0f} | {aps:,.0f} | {ratio} |")
+    _peer_table("## Single env, random actions", "mpe2", single_rows(args.seconds, peers))
+    _peer_table("\n## Batched, B = 1024, random actions", "VMAS", batched_rows(args.seconds, peers))
     print("\n## Reference policy in the loop (MPC every 0.1 s step, env's 1 ms ATSMC)\n")
     print("| B, path | env-steps/s |")
     print("|---|---|")

@@ -7,6 +7,16 @@ import subprocess
 import time
 from collections.abc import Callable
 
+from wmrf_env.robots.atsmc import ATSMCConfig
+
+#: ATSMC settings that exercise every option (the compiled and numpy paths are compared on them)
+ATSMC_OPTIONS = [
+    ATSMCConfig(),
+    ATSMCConfig(boundary_layer=0.05, u_max=(15.0, 15.0), anti_windup="conditional"),
+    ATSMCConfig(u_max=(15.0, 15.0), anti_windup="projection", F_hat_max=(5.0, 5.0)),
+    ATSMCConfig(adaptation=False, dt=1e-2),
+]
+
 
 def kill_when(
     cmd: list[str], ready: Callable[[], bool], timeout: float, settle: float = 0.0

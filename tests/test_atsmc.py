@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import ATSMC_OPTIONS
 
 from wmrf_env.disturbances import ConstantDisturbance, NoDisturbance, PaperDisturbance
 from wmrf_env.dynamics import initial_robot_state
@@ -96,15 +97,7 @@ def test_extreme_errors_soak_stays_finite_and_bounded():
     assert np.abs(log["u"]).max() <= 100.0 + 1e-12
 
 
-@pytest.mark.parametrize(
-    "cfg",
-    [
-        ATSMCConfig(),
-        ATSMCConfig(boundary_layer=0.05, u_max=(15.0, 15.0), anti_windup="conditional"),
-        ATSMCConfig(u_max=(15.0, 15.0), anti_windup="projection", F_hat_max=(5.0, 5.0)),
-        ATSMCConfig(adaptation=False, dt=1e-2),
-    ],
-)
+@pytest.mark.parametrize("cfg", ATSMC_OPTIONS)
 @pytest.mark.parametrize("limit", [None, np.array([12.0, 4.0])])
 def test_compiled_kernel_equals_the_numpy_path(cfg, limit):
     a = ATSMC(P.inertia_diag, cfg)

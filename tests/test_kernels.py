@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import ATSMC_OPTIONS
 
 from baselines.scenario import paper_scenario, simulate
 from wmrf_env import _compiled
@@ -100,15 +101,7 @@ def test_batched_envs_step_as_on_the_numpy_path(monkeypatch, kw):
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize(
-    "cfg",
-    [
-        ATSMCConfig(),
-        ATSMCConfig(boundary_layer=0.05, u_max=(15.0, 15.0), anti_windup="conditional"),
-        ATSMCConfig(u_max=(15.0, 15.0), anti_windup="projection", F_hat_max=(5.0, 5.0)),
-        ATSMCConfig(adaptation=False, dt=1e-2),
-    ],
-)
+@pytest.mark.parametrize("cfg", ATSMC_OPTIONS)
 def test_a_batched_period_with_every_option_is_the_numpy_period(monkeypatch, cfg):
     """B = 5 robots with their own plants (d, inertia), torque offsets, an actuator limit
     and a scaled sum of every disturbance class, over 20 periods: state and every log."""

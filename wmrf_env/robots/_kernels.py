@@ -41,6 +41,14 @@ def _clip(x, lo, hi):  # NaN passes through, as np.clip
 
 
 @_jit
+def _log(logbuf, slot, j, b, x0, x1):
+    """Record ``(x0, x1)`` at inner step ``j`` of robot ``b`` in ``logbuf[slot]`` (-1: none)."""
+    if slot >= 0:
+        logbuf[slot, j, b, 0] = x0
+        logbuf[slot, j, b, 1] = x1
+
+
+@_jit
 def _time_terms(leaves, tp, b, ch, t):
     """Channel ``ch`` of robot ``b``'s time-only terms at ``t``, summed left to right.
 
@@ -190,20 +198,13 @@ def _leader_period(
             if has_scale:
                 F0 = F0 * scale[b]
                 F1 = F1 * scale[b]
-            if logidx[0] >= 0:
-                logbuf[logidx[0], j, b, 0], logbuf[logidx[0], j, b, 1] = u0, u1
-            if logidx[1] >= 0:
-                logbuf[logidx[1], j, b, 0], logbuf[logidx[1], j, b, 1] = ur0, ur1
-            if logidx[2] >= 0:
-                logbuf[logidx[2], j, b, 0], logbuf[logidx[2], j, b, 1] = s0, s1
-            if logidx[3] >= 0:
-                logbuf[logidx[3], j, b, 0], logbuf[logidx[3], j, b, 1] = Fh0, Fh1
-            if logidx[4] >= 0:
-                logbuf[logidx[4], j, b, 0], logbuf[logidx[4], j, b, 1] = F0, F1
-            if logidx[5] >= 0:
-                logbuf[logidx[5], j, b, 0], logbuf[logidx[5], j, b, 1] = v, w
-            if logidx[6] >= 0:
-                logbuf[logidx[6], j, b, 0], logbuf[logidx[6], j, b, 1] = vd0, vd1
+            _log(logbuf, logidx[0], j, b, u0, u1)
+            _log(logbuf, logidx[1], j, b, ur0, ur1)
+            _log(logbuf, logidx[2], j, b, s0, s1)
+            _log(logbuf, logidx[3], j, b, Fh0, Fh1)
+            _log(logbuf, logidx[4], j, b, F0, F1)
+            _log(logbuf, logidx[5], j, b, v, w)
+            _log(logbuf, logidx[6], j, b, vd0, vd1)
             # RK4 of (2)+(22) with u, F held (dynamics.step_robot, method="rk4")
             a0 = (u0 - F0) / P0
             a1 = (u1 - F1) / P1
