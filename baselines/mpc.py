@@ -765,17 +765,11 @@ class BatchedMPC:
         The same QPs (built by ``condense_qp`` and ``daqp_arrays`` in DAQP's layout), the
         same per-QP DAQP calls, and the same fallbacks and projection (``post_solve``).
         """
-        cfg, Q, nz, nvar = self.config, self.Q, self.nz, self.nvar
+        cfg, Q, nvar = self.config, self.Q, self.nvar
         ny, soft = 3 * cfg.Np, self.soft_outputs
         f64 = lambda a: np.ascontiguousarray(a, dtype=float)
         u_prev = f64(p.u_prev)
-        xbar = np.concatenate([p.x_err, u_prev], axis=-1)
-        Psi, free = np.empty((Q, ny, nz)), np.empty((Q, ny))
-        Hz, gz = np.empty((Q, nz, nz)), np.empty((Q, nz))
-        condense_qp(
-            f64(p.A_T), f64(p.B_T), f64(p.w_T), xbar, cfg.Np, cfg.Nc, self._qdiag, self._Rbar,
-            Psi, free, Hz, gz,
-        )  # fmt: skip
+        Psi, free, Hz, gz = self._condense_compiled(p, np.concatenate([p.x_err, u_prev], -1))
         n_gen = self.n_rows - nvar
         H, f = np.empty((Q, nvar, nvar)), np.empty((Q, nvar))
         A, bu, bl = (
@@ -818,6 +812,18 @@ class BatchedMPC:
         )
         return cmd
 
+    def _condense_compiled(self, p: _Period, xbar: np.ndarray):
+        """``(Psi, free, H, g)`` of every QP by ``condense_qp`` (diagonal output weight)."""
+        cfg, Q, nz, ny = self.config, self.Q, self.nz, 3 * self.config.Np
+        Psi, free = np.empty((Q, ny, nz)), np.empty((Q, ny))
+        Hz, gz = np.empty((Q, nz, nz)), np.empty((Q, nz))
+        f64 = lambda a: np.ascontiguousarray(a, dtype=float)
+        condense_qp(
+            f64(p.A_T), f64(p.B_T), f64(p.w_T), f64(xbar), cfg.Np, cfg.Nc, self._qdiag,
+            self._Rbar, Psi, free, Hz, gz,
+        )  # fmt: skip
+        return Psi, free, Hz, gz
+
     def _build_qp(self, p: _Period, rows: np.ndarray) -> tuple[QP, np.ndarray]:
         """The condensed QPs (16)-(18) to solve for QPs ``rows``, and the free response of all Q.
 
@@ -826,14 +832,7 @@ class BatchedMPC:
         cfg, nz, A = self.config, self.nz, self.A
         xbar = np.concatenate([p.x_err, p.u_prev], axis=-1)
         if _compiled.ENABLED and self._qdiag is not None:  # the same sums, compiled
-            Q, ny = self.Q, 3 * cfg.Np
-            Psi, free = np.empty((Q, ny, nz)), np.empty((Q, ny))
-            Hz, gz = np.empty((Q, nz, nz)), np.empty((Q, nz))
-            f64 = lambda a: np.ascontiguousarray(a, dtype=float)
-            condense_qp(
-                f64(p.A_T), f64(p.B_T), f64(p.w_T), xbar, cfg.Np, cfg.Nc, self._qdiag,
-                self._Rbar, Psi, free, Hz, gz,
-            )  # fmt: skip
+            Psi, free, Hz, gz = self._condense_compiled(p, xbar)
         else:
             Lam, Psi, Gam = self.condense(p.A_T, p.B_T, p.w_T)
             free = (Lam @ xbar[..., None])[..., 0] + Gam  # Y_ref = 0: references are zero errors
