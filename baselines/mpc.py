@@ -64,7 +64,14 @@ import scipy.linalg
 import scipy.sparse as sp
 
 import wmrf_env._compiled as _compiled
-from baselines._mpc_kernels import condense_qp, daqp_arrays, post_solve
+from baselines._mpc_kernels import (
+    condense_qp,
+    daqp_arrays,
+    follower_period_data,
+    leader_period_data,
+    post_solve,
+    shortcut_qp,
+)
 from wmrf_env._validation import (
     as_spd_matrix,
     check_int,
@@ -631,6 +638,36 @@ class _Period(NamedTuple):
     y_hi: np.ndarray | None = None  # (Q, 3)
 
 
+class _KernelBuffers:
+    """The arrays of one controller's compiled periods (Q QPs), allocated once."""
+
+    def __init__(self, Q: int, cfg: MPCConfig, nvar: int, n_rows: int) -> None:
+        nz, ny = 2 * cfg.Nc, 3 * cfg.Np
+        e = np.empty
+        self.Psi, self.free = e((Q, ny, nz)), e((Q, ny))
+        self.Hz, self.gz = e((Q, nz, nz)), e((Q, nz))
+        self.no_y = np.zeros((Q, 3))
+        self.H, self.f = e((Q, nvar, nvar)), e((Q, nvar))
+        self.A, self.bu, self.bl = e((Q, n_rows - nvar, nvar)), e((Q, n_rows)), e((Q, n_rows))
+        self.finite, self.solved = e(Q, dtype=np.bool_), e(Q, dtype=np.bool_)
+        self.filled = False  # the fixed entries of H, A and the bounds are written
+        self.sol = QPResult.empty(Q, nvar)
+        self.cmd, self.pred, self.slack = e((Q, 2)), e((Q, ny)), e(Q)
+        self.label, self.moved = e(Q, dtype=np.int64), e(Q, dtype=np.bool_)
+        # the period data of the compiled linearisations
+        self.period = _Period(
+            e((Q, 3, 3)),
+            e((Q, 3, 2)),
+            e((Q, 3)),
+            e((Q, 3)),
+            e((Q, 2)),
+            e((Q, 2)),
+            e((Q, 2)),
+            e((Q, 2)),
+        )
+        self.u_lin = e((Q, 2))
+
+
 class BatchedMPC:
     """Shared machinery for Q QPs of one structure: condensing, bounds, backend, fallbacks.
 
@@ -659,6 +696,12 @@ class BatchedMPC:
         )
         self._Rbar = np.kron(np.eye(Nc), np.asarray(cfg.R))
         self.diagnostics = MPCDiagnostics()
+        self._u_box = cfg.u_bounds
+        self._slack_weight = float(cfg.slack_weight)
+        self._all_act = np.ones(Q, dtype=bool)
+        self._all_rows = np.arange(Q)
+        for a in (self._all_act, self._all_rows, *self._u_box):
+            a.flags.writeable = False
         self.A = ConstraintMatrix(self.condense, self.soft_outputs, Q)
         self.n_rows = self.A.n_rows
         self.backend: QPBackend = BACKENDS[cfg.solver](self.A, Q, cfg)
@@ -715,13 +758,15 @@ class BatchedMPC:
         ``active`` (Q,) bool selects the QPs solved this call; the others keep their previous
         command and plan (and record nothing).
         """
-        act = np.ones(self.Q, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        rows = np.flatnonzero(act)
+        if active is None:
+            act, rows = self._all_act, self._all_rows
+        else:
+            act = np.asarray(active, dtype=bool)
+            rows = np.flatnonzero(act)
         if (
             _compiled.ENABLED
             and self._qdiag is not None
             and type(self.backend) is DAQPBackend  # a substituted backend takes the general path
-            and not self._use_shortcut(len(rows))
         ):
             return self._solve_compiled(p, act, rows, active is None)
         qp, free = self._build_qp(p, rows)
@@ -760,67 +805,89 @@ class BatchedMPC:
     def _solve_compiled(
         self, p: _Period, act: np.ndarray, rows: np.ndarray, all_rows: bool
     ) -> np.ndarray:
-        """:meth:`_solve` with DAQP and no shortcut, its numpy work in compiled kernels.
+        """:meth:`_solve` with DAQP, its numpy work in compiled kernels.
 
         The same QPs (built by ``condense_qp`` and ``daqp_arrays`` in DAQP's layout), the
-        same per-QP DAQP calls, and the same fallbacks and projection (``post_solve``).
+        same unconstrained shortcut (``shortcut_qp``) where :meth:`_use_shortcut` says so,
+        the same per-QP DAQP calls, and the same fallbacks and projection (``post_solve``).
         """
-        cfg, Q, nvar = self.config, self.Q, self.nvar
-        ny, soft = 3 * cfg.Np, self.soft_outputs
-        f64 = lambda a: np.ascontiguousarray(a, dtype=float)
-        u_prev = f64(p.u_prev)
-        Psi, free, Hz, gz = self._condense_compiled(p, np.concatenate([p.x_err, u_prev], -1))
-        n_gen = self.n_rows - nvar
-        H, f = np.empty((Q, nvar, nvar)), np.empty((Q, nvar))
-        A, bu, bl = (
-            np.empty((Q, n_gen, nvar)),
-            np.empty((Q, self.n_rows)),
-            np.empty((Q, self.n_rows)),
-        )
-        finite = np.empty(Q, dtype=np.bool_)
-        y_lo = f64(p.y_lo) if soft else np.zeros((Q, 3))
-        y_hi = f64(p.y_hi) if soft else np.zeros((Q, 3))
-        u_lo, u_hi = f64(p.u_lo), f64(p.u_hi)
+        cfg, Q, soft = self.config, self.Q, self.soft_outputs
+        b = self._kernel_buffers()
+        # the period's arrays are float64 (numba compiles one variant per layout)
+        condense_qp(
+            p.A_T, p.B_T, p.w_T, p.x_err, p.u_prev, cfg.Np, cfg.Nc, self._qdiag,
+            self._Rbar, b.Psi, b.free, b.Hz, b.gz,
+        )  # fmt: skip
         daqp_arrays(
-            Psi, free, Hz, gz, u_lo - u_prev, u_hi - u_prev, y_lo, y_hi, self._du_max,
-            cfg.Np, cfg.Nc, soft, float(cfg.slack_weight), H, f, A, bu, bl, finite,
+            b.Psi, b.free, b.Hz, b.gz, p.u_lo, p.u_hi, p.u_prev,
+            p.y_lo if soft else b.no_y, p.y_hi if soft else b.no_y, self._du_max,
+            cfg.Np, cfg.Nc, soft, self._slack_weight, not b.filled, b.H, b.f, b.A, b.bu, b.bl,
+            b.finite,
         )  # fmt: skip
-        sol = QPResult.empty(Q, nvar)
+        b.filled = True
+        sol = b.sol
+        sol.x[:] = np.nan
+        sol.status[:] = STATUS_UNSOLVED
+        b.solved[:] = False
+        finite = b.finite
+        if not finite[rows].all():  # never handed to a solver (as _solve): own status
+            sol.status[rows[~finite[rows]]] = STATUS_NON_FINITE
+            rows_ok = rows[finite[rows]]
+        else:
+            rows_ok = rows
+        if len(rows_ok) and self._use_shortcut(len(rows_ok)):
+            t0 = time.perf_counter()
+            shortcut_qp(
+                b.Hz, b.gz, b.Psi, b.free, p.u_lo, p.u_hi, p.u_prev,
+                p.y_lo if soft else b.no_y, p.y_hi if soft else b.no_y, self._du_max, soft,
+                rows_ok, 1e-9, sol.x, sol.status, b.solved,
+            )  # fmt: skip
+            per = (time.perf_counter() - t0) / len(rows_ok)
+            hit = rows_ok[b.solved[rows_ok]]
+            sol.solve_time[hit] = per
+            sol.wall_time[hit] = per
+            sol.iterations[hit] = 0
+            rows_ok = rows_ok[~b.solved[rows_ok]]
         it = cfg.max_iter
-        for r in rows:
-            if finite[r]:
-                _daqp_solve(sol, r, H[r], f[r], A[r], bu[r], bl[r], it)
-            else:  # never handed to the solver (as _solve): its own status, then fallbacks
-                sol.status[r] = STATUS_NON_FINITE
-        cmd, pred, slack = np.empty((Q, 2)), np.empty((Q, ny)), np.empty(Q)
-        label, moved = np.empty(Q, dtype=np.int64), np.empty(Q, dtype=np.bool_)
+        for r in rows_ok:
+            _daqp_solve(sol, r, b.H[r], b.f[r], b.A[r], b.bu[r], b.bl[r], it)
         post_solve(
-            sol.x, _accepted(sol.status), act, self._plan, self._has_plan, self._plan_age,
-            u_prev, f64(p.u_stop), u_lo, u_hi, self._du_max, Psi, free, soft,
-            cmd, pred, slack, label, moved,
+            sol.x, sol.status, _ACCEPTED, act, self._plan, self._has_plan, self._plan_age,
+            p.u_prev, p.u_stop, p.u_lo, p.u_hi, self._du_max, b.Psi, b.free, soft,
+            b.cmd, b.pred, b.slack, b.label, b.moved,
         )  # fmt: skip
-        self.last_predictions = pred.reshape(Q, cfg.Np, 3)
-        self.last_slacks = slack
+        self.last_predictions = b.pred.reshape(Q, cfg.Np, 3).copy()
+        self.last_slacks = b.slack.copy()
+        if all_rows:
+            recs = [a.tolist() for a in sol[1:]]
+            labels = _FALLBACK_LABELS[b.label].tolist()
+            moved = b.moved.tolist()
+        else:
+            recs = [a[rows].tolist() for a in sol[1:]]
+            labels = _FALLBACK_LABELS[b.label[rows]].tolist()
+            moved = b.moved[rows].tolist()
+        status, iters, solve_t, wall_t = recs
         self.diagnostics.record(
-            sol.status[rows].tolist(),
-            sol.iterations[rows].tolist(),
-            sol.solve_time[rows].tolist(),
-            sol.wall_time[rows].tolist(),
-            _FALLBACK_LABELS[label[rows]].tolist(),
-            moved[rows].tolist(),
-            group=Q if all_rows else 1,
+            status, iters, solve_t, wall_t, labels, moved, group=Q if all_rows else 1
         )
-        return cmd
+        return b.cmd.copy()
 
-    def _condense_compiled(self, p: _Period, xbar: np.ndarray):
+    def _kernel_buffers(self) -> _KernelBuffers:
+        """The compiled path's arrays, made on first use (valid until the next period)."""
+        b = self.__dict__.get("_kbuf")
+        if b is None:
+            b = self._kbuf = _KernelBuffers(self.Q, self.config, self.nvar, self.n_rows)
+        return b
+
+    def _condense_compiled(self, p: _Period):
         """``(Psi, free, H, g)`` of every QP by ``condense_qp`` (diagonal output weight)."""
         cfg, Q, nz, ny = self.config, self.Q, self.nz, 3 * self.config.Np
         Psi, free = np.empty((Q, ny, nz)), np.empty((Q, ny))
         Hz, gz = np.empty((Q, nz, nz)), np.empty((Q, nz))
         f64 = lambda a: np.ascontiguousarray(a, dtype=float)
         condense_qp(
-            f64(p.A_T), f64(p.B_T), f64(p.w_T), f64(xbar), cfg.Np, cfg.Nc, self._qdiag,
-            self._Rbar, Psi, free, Hz, gz,
+            f64(p.A_T), f64(p.B_T), f64(p.w_T), f64(p.x_err), f64(p.u_prev), cfg.Np, cfg.Nc,
+            self._qdiag, self._Rbar, Psi, free, Hz, gz,
         )  # fmt: skip
         return Psi, free, Hz, gz
 
@@ -830,10 +897,10 @@ class BatchedMPC:
         The free response is ``Lam xbar + Gam`` (Q, 3Np).
         """
         cfg, nz, A = self.config, self.nz, self.A
-        xbar = np.concatenate([p.x_err, p.u_prev], axis=-1)
         if _compiled.ENABLED and self._qdiag is not None:  # the same sums, compiled
-            Psi, free, Hz, gz = self._condense_compiled(p, xbar)
+            Psi, free, Hz, gz = self._condense_compiled(p)
         else:
+            xbar = np.concatenate([p.x_err, p.u_prev], axis=-1)
             Lam, Psi, Gam = self.condense(p.A_T, p.B_T, p.w_T)
             free = (Lam @ xbar[..., None])[..., 0] + Gam  # Y_ref = 0: references are zero errors
             QPsi = self._Qbar @ Psi if self._qdiag is None else self._qdiag[:, None] * Psi
@@ -979,14 +1046,21 @@ class BatchedLeaderMPC(BatchedMPC):
         pose = np.asarray(pose, dtype=float).reshape(self.Q, 3)
         ref_pose = np.asarray(ref_pose, dtype=float).reshape(self.Q, 3)
         ref_vel = np.asarray(ref_vel, dtype=float).reshape(self.Q, 2)
-        A, B, w = leader_linearisation(ref_pose, ref_vel, d, cfg.include_d)
-        A_T, B_T, w_T = _discretise_batch(A, B, w, cfg.T, cfg.discretisation)
-        err = pose - ref_pose
-        err[:, 2] = wrap_angle(err[:, 2])
-        lo, hi = cfg.u_bounds
-        period = _Period(
-            A_T, B_T, w_T, err, self._u_prev - ref_vel, lo - ref_vel, hi - ref_vel, -ref_vel
-        )
+        lo, hi = self._u_box
+        if _compiled.ENABLED and cfg.discretisation == "euler":
+            period = self._kernel_buffers().period
+            leader_period_data(
+                pose, ref_pose, ref_vel, np.array(np.broadcast_to(d, self.Q), dtype=float),
+                cfg.include_d, cfg.T, self._u_prev, lo, hi, *period[:8],
+            )  # fmt: skip
+        else:
+            A, B, w = leader_linearisation(ref_pose, ref_vel, d, cfg.include_d)
+            A_T, B_T, w_T = _discretise_batch(A, B, w, cfg.T, cfg.discretisation)
+            err = pose - ref_pose
+            err[:, 2] = wrap_angle(err[:, 2])
+            period = _Period(
+                A_T, B_T, w_T, err, self._u_prev - ref_vel, lo - ref_vel, hi - ref_vel, -ref_vel
+            )
         cmd_dev = self._solve(period, active)
         new = cmd_dev + ref_vel
         self._u_prev = (
@@ -1060,6 +1134,10 @@ class BatchedFollowerMPC(BatchedMPC):
             ],
             -1,
         )
+        self._ylo_q = np.tile(self._y_lo, (batch, 1))
+        self._yhi_q = np.tile(self._y_hi, (batch, 1))
+        self._desired_k = np.ascontiguousarray(desired)
+        self._u_ref_k = np.zeros((self.n, 2)) if self.u_ref is None else self.u_ref.copy()
 
     def __call__(
         self, formation, leader_vel, d: float, leader_ref_vel=None, active=None
@@ -1071,6 +1149,23 @@ class BatchedFollowerMPC(BatchedMPC):
         """
         cfg, B, n = self.config, self.batch, self.n
         X = np.asarray(formation, dtype=float).reshape(B, n, 3)
+        act = None if active is None else np.repeat(np.asarray(active, dtype=bool), n)
+        if _compiled.ENABLED and cfg.discretisation == "euler":
+            kb = self._kernel_buffers()
+            lv2 = np.ascontiguousarray(np.reshape(leader_vel, (B, 2)), dtype=float)
+            base = lv2 if leader_ref_vel is None else np.reshape(leader_ref_vel, (B, 2))
+            u_q = kb.u_lin
+            lo, hi = self._u_box
+            follower_period_data(
+                np.ascontiguousarray(X.reshape(B * n, 3)), lv2,
+                np.ascontiguousarray(base, dtype=float), self._desired_k, self._u_ref_k,
+                self.u_ref is None, float(d), cfg.T, self._u_prev, lo, hi, u_q, *kb.period[:8],
+            )  # fmt: skip
+            period = kb.period._replace(y_lo=self._ylo_q, y_hi=self._yhi_q)
+            cmd_dev = self._solve(period, act)
+            new = cmd_dev + u_q
+            self._u_prev = new if act is None else np.where(act[:, None], new, self._u_prev)
+            return self._u_prev.reshape(B, n, 2).copy()
         lv = np.broadcast_to(np.asarray(leader_vel, dtype=float).reshape(B, 1, 2), (B, n, 2))
         Xd = np.broadcast_to(self.desired, (B, n, 3))
         if self.u_ref is not None:
@@ -1092,9 +1187,7 @@ class BatchedFollowerMPC(BatchedMPC):
         err = X.reshape(Q, 3) - Xd_q
         err[:, 1:] = wrap_angle(err[:, 1:])
         lo, hi = cfg.u_bounds
-        ylo = np.tile(self._y_lo, (B, 1))
-        yhi = np.tile(self._y_hi, (B, 1))
-        act = None if active is None else np.repeat(np.asarray(active, dtype=bool), n)
+        ylo, yhi = self._ylo_q, self._yhi_q
         period = _Period(A_T, B_T, w_T, err, self._u_prev - u_q, lo - u_q, hi - u_q, -u_q, ylo, yhi)
         cmd_dev = self._solve(period, act)
         new = cmd_dev + u_q

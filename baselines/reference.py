@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import wmrf_env._compiled as _compiled
+from baselines._mpc_kernels import poses_to_formation_kernel
 from baselines.classical import ClassicalConfig, kanayama
 from baselines.mpc import (
     BatchedFollowerMPC,
@@ -191,7 +193,13 @@ class ReferenceController:
                 lp = np.asarray(leader_seen[0], dtype=float).reshape(B, 3)
                 lv = np.asarray(leader_seen[1], dtype=float).reshape(B, 2)
             fp = np.asarray(follower_poses, dtype=float).reshape(B, n, 3)
-            X = poses_to_formation(lp[:, None, :], fp, d)
+            if _compiled.ENABLED:  # the same eqs. (6), (7), (10), compiled
+                X = np.empty((B, n, 3))
+                poses_to_formation_kernel(
+                    np.ascontiguousarray(lp), np.ascontiguousarray(fp), float(d), X
+                )
+            else:
+                X = poses_to_formation(lp[:, None, :], fp, d)
             cmds = self.follower_mpc(
                 X, lv, d, leader_ref_vel=np.reshape(ref.vel, (B, 2)), active=active
             )

@@ -92,8 +92,17 @@ def _rollout(kw, steps=150, seed=3):
             param_randomization=0.3,
         ),
         dict(preset="paper", episode_seconds=3.0, leader_action="velocity"),
+        dict(  # every robot torque-level: the torque-hold kernel, with friction and mismatch
+            preset="random",
+            episode_seconds=6.0,
+            leader_action="torque",
+            follower_action="torque",
+            follower_dynamics="torque",
+            disturbance_ranges={"coulomb": (1.0, 3.0), "viscous": (0.5, 2.0)},
+            param_randomization=0.3,
+        ),
     ],
-    ids=["random", "coulomb_viscous_mismatch", "paper"],
+    ids=["random", "coulomb_viscous_mismatch", "paper", "torque"],
 )
 def test_batched_envs_step_as_on_the_numpy_path(monkeypatch, kw):
     a, b = _both(monkeypatch, lambda: _rollout(kw))
@@ -200,6 +209,75 @@ def test_an_unbatched_period_with_a_shared_disturbance(monkeypatch, dist):
     np.testing.assert_allclose(la.robot, lb.robot, rtol=0, atol=1e-12)
     for key in INNER_LOG_KEYS:
         np.testing.assert_allclose(ga[key], gb[key], rtol=1e-12, atol=1e-12, err_msg=key)
+
+
+@pytest.mark.parametrize(
+    "dist",
+    [
+        PaperDisturbance(),
+        _Ramp(),
+        ScaledDisturbance(
+            SumDisturbance((PaperDisturbance(), CoulombViscous(np.ones(2), 0.5 * np.ones(2)))),
+            np.array([0.5, 2.0]),
+        ),
+    ],
+    ids=["paper", "other_class", "scaled_with_friction"],
+)
+def test_the_torque_hold_kernel_is_the_numpy_hold(monkeypatch, dist):
+    """Two robots (batch (2,)) holding torques over 10 substeps for 40 steps: states and
+    mean disturbances as on the numpy path, whatever the class of the disturbance."""
+    from wmrf_env.robots.torque import hold_torque
+
+    rng = np.random.default_rng(2)
+    plant = PlantArrays(np.array([[10.0, 2.0], [12.0, 2.5]]), np.array([0.1, 0.15]))
+    u = rng.uniform(-20, 20, (40, 2, 2))
+
+    def run():
+        st = initial_robot_state(np.array([[0.0, 0.0, 0.1], [1.0, -1.0, 0.3]]))
+        out = []
+        for k in range(40):
+            st, F = hold_torque(st, u[k], 4.8 + 0.1 * k + np.zeros(2), 0.1, 10, plant, dist)
+            out += [st, F]
+        return out
+
+    a, b = _both(monkeypatch, run)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    assert max(np.abs(F).max() for F in a[1::2]) > 0.1  # the disturbance acted
+
+
+def test_a_disturbance_changed_in_place_is_packed_again(monkeypatch):
+    """The kernels' packed leaves are reused while the disturbance is unchanged; changed in
+    place (as ``assign_rows`` does at a reset, or by hand) the next period sees the change."""
+    cfg = ATSMCConfig()
+    a = ATSMC(P.inertia_diag, cfg)
+    rob = initial_robot_state(np.zeros((3, 3)))
+
+    def run():
+        dist = SumDisturbance(
+            (
+                SinusoidDisturbance(
+                    np.full((3, 2, 1), 5.0), np.ones((3, 2, 1)), np.zeros((3, 2, 1))
+                ),
+                GaussianBumps(
+                    np.full((3, 2, 2), 10.0), np.full((3, 2, 2), 0.5), np.ones((3, 2, 2))
+                ),
+            )
+        )
+        loop = LeaderLoopState(rob, a.initial_state((3,)), rob[:, [3, 2]].copy(), np.zeros((3, 2)))
+        out = []
+        for j in range(6):
+            if j == 3:
+                dist.terms[1].amp[1] = -30.0  # robot 1's bumps, in place
+                dist.terms[0].freq[...] = 2.0
+            loop = leader_period(loop, np.tile([1.0, 0.2], (3, 1)), 0.1 * j, 0.1, a, P, dist)
+            out.append(loop.robot)
+        return out
+
+    on, off = _both(monkeypatch, run)
+    for x, y in zip(on, off):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    assert not np.allclose(on[-1][1], on[-1][0])  # the change acted on robot 1
 
 
 def test_the_kinematic_kernel_is_bit_exact(monkeypatch):
@@ -319,3 +397,53 @@ def test_an_empty_sum_of_sinusoids_is_left_to_numpy_and_gives_its_zero(monkeypat
     run = lambda: leader_period(loop, np.array([1.0, 0.3]), 0.0, 0.1, a, P, dist).robot
     on, off = _both(monkeypatch, run)
     np.testing.assert_allclose(on, off, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kind, shortcut",
+    [("leader", "auto"), ("follower", "auto"), ("leader", "on"), ("follower", "on")],
+)
+def test_the_compiled_shortcut_and_linearisations_are_the_numpy_ones(monkeypatch, kind, shortcut):
+    """Q = 10 MPCs (the unconstrained shortcut on by "auto" from 8 QPs) over 12 periods: the
+    leader with the offset ``d`` per row in its model (``include_d``), the followers with a
+    fixed ``u_ref`` and with the rigid-body one; some QPs are solved by the shortcut, the
+    others by DAQP, and every command, plan, prediction and record equals the numpy path's."""
+    from baselines.mpc import BatchedFollowerMPC, BatchedLeaderMPC, MPCConfig
+
+    Q = 10 if shortcut == "auto" else 3
+    desired = np.array([[1.0, 2.5, 0.0], [1.2, -2.4, 0.1]])
+
+    def run():
+        g = np.random.default_rng(4)
+        cfg = MPCConfig(include_d=True, unconstrained_shortcut=shortcut)
+        if kind == "leader":
+            mpcs = [BatchedLeaderMPC(cfg, batch=Q)]
+        else:
+            fixed = BatchedFollowerMPC(
+                desired, cfg, u_ref=np.array([[1.8, 0.2], [2.2, 0.2]]), batch=Q
+            )
+            mpcs = [fixed, BatchedFollowerMPC(desired, cfg, batch=Q)]
+        out = []
+        for k in range(12):
+            for mpc in mpcs:
+                if kind == "leader":
+                    ref = g.normal(size=(Q, 3))
+                    pose = ref + g.normal(scale=0.05 if k % 2 else 0.6, size=(Q, 3))
+                    d = g.uniform(0.0, 0.2, Q) * (k % 3 > 0)  # all zero every third period
+                    cmd = mpc(pose, ref, g.uniform(0.5, 2, (Q, 2)), d)
+                else:
+                    X = desired + g.normal(scale=0.02 if k % 2 else 0.4, size=(Q, 2, 3))
+                    lv = g.uniform(0.5, 2, (Q, 2))
+                    cmd = mpc(X, lv, 0.1, leader_ref_vel=lv + g.normal(scale=0.1, size=(Q, 2)))
+                out += [cmd, mpc._plan.copy(), mpc.last_predictions.copy(), mpc.last_slacks]
+        recs = [
+            (m.diagnostics.status, m.diagnostics.iterations, m.diagnostics.fallback) for m in mpcs
+        ]
+        return out, recs
+
+    (a, ra), (b, rb) = _both(monkeypatch, run)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9)
+    assert ra == rb  # statuses, iterations (0 for the shortcut) and fallbacks exactly
+    iters = [i for _, it, _ in ra for i in it]
+    assert 0 in iters and max(iters) > 0  # both the shortcut and DAQP solved some QPs

@@ -74,6 +74,94 @@ def _time_terms(leaves, tp, b, ch, t):
 
 
 @_jit
+def _disturbance(
+    F_time, j, b, t, v, w, time_mode, leaves, tp, cv, cv_eps, has_cv, scale, has_scale
+):  # fmt: skip
+    """Robot ``b``'s ``F_bar`` at time ``t`` and velocities ``(v, w)`` (step ``j``).
+
+    ``((t_1 + t_2 + ...) + coulomb_viscous) * scale``, as the classes order it; the time-only
+    part is ``F_time[j, b]`` (time mode 1), the terms ``leaves``/``tp`` (mode 2) or zero.
+    """
+    if time_mode == 1:
+        F0, F1 = F_time[j, b, 0], F_time[j, b, 1]
+    elif time_mode == 2:
+        F0 = _time_terms(leaves, tp, b, 0, t)
+        F1 = _time_terms(leaves, tp, b, 1, t)
+    else:
+        F0, F1 = 0.0, 0.0
+    if has_cv:
+        F0 = F0 + (cv[b, 0] * math.tanh(v / cv_eps) + cv[b, 2] * v)
+        F1 = F1 + (cv[b, 1] * math.tanh(w / cv_eps) + cv[b, 3] * w)
+    if has_scale:
+        F0 = F0 * scale[b]
+        F1 = F1 * scale[b]
+    return F0, F1
+
+
+@_jit
+def _rk4_plant(x, y, th, xv, v, w, u0, u1, F0, F1, P0, P1, pdb, h):
+    """One RK4 step of (2)+(22) with ``u``, ``F_bar`` held (``dynamics.step_robot``)."""
+    a0 = (u0 - F0) / P0
+    a1 = (u1 - F1) / P1
+    vm = v + (0.5 * h) * a0
+    wm = w + (0.5 * h) * a1
+    v1 = v + h * a0
+    w1 = w + h * a1
+    c, s = math.cos(th), math.sin(th)
+    dw = pdb * w
+    k1x, k1y, k1t = v * c - dw * s, v * s + dw * c, w
+    th2 = th + (0.5 * h) * k1t
+    c, s = math.cos(th2), math.sin(th2)
+    dw = pdb * wm
+    k2x, k2y, k2t = vm * c - dw * s, vm * s + dw * c, wm
+    th3 = th + (0.5 * h) * k2t
+    c, s = math.cos(th3), math.sin(th3)
+    k3x, k3y, k3t = vm * c - dw * s, vm * s + dw * c, wm
+    th4 = th + h * k3t
+    c, s = math.cos(th4), math.sin(th4)
+    dw = pdb * w1
+    k4x, k4y, k4t = v1 * c - dw * s, v1 * s + dw * c, w1
+    x = x + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+    y = y + (h / 6.0) * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+    th = th + (h / 6.0) * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+    xv = xv + h * v + (0.5 * h * h) * a0
+    return x, y, th, xv, v1, w1
+
+
+@_jit
+def torque_hold_kernel(state, inp, fpars, ipars, F_time, leaves, tp, F_mean):
+    """``robots.torque.hold_torque`` on packed arrays, for B robots in one call.
+
+    Torques held over ``substeps`` RK4 substeps of (2)+(22), the disturbance sampled at each
+    substep's start. ``state`` (B, 6) in/out; ``inp`` (B, 12): u (2), d (1), inertia
+    diagonal (2), t (1), scale (1), coulomb (2), viscous (2); ``fpars``: h (the substep),
+    cv_eps; ``ipars``: substeps, time mode, has Coulomb/viscous, has scale. ``F_mean``
+    (B, 2) gets the mean disturbance over the substeps.
+    """
+    h, cv_eps = fpars[0], fpars[1]
+    n, time_mode, has_cv, has_scale = ipars[0], ipars[1], ipars[2] != 0, ipars[3] != 0
+    cv = inp[:, 8:12]
+    scale = inp[:, 7]
+    for b in range(state.shape[0]):
+        x, y, th, xv, v, w = (
+            state[b, 0], state[b, 1], state[b, 2], state[b, 3], state[b, 4], state[b, 5]
+        )  # fmt: skip
+        u0, u1, pdb, P0, P1, t = inp[b, 0], inp[b, 1], inp[b, 2], inp[b, 3], inp[b, 4], inp[b, 5]
+        S0, S1 = 0.0, 0.0
+        for j in range(n):
+            F0, F1 = _disturbance(
+                F_time, j, b, t + j * h, v, w, time_mode, leaves, tp, cv, cv_eps, has_cv,
+                scale, has_scale,
+            )  # fmt: skip
+            S0 += F0
+            S1 += F1
+            x, y, th, xv, v, w = _rk4_plant(x, y, th, xv, v, w, u0, u1, F0, F1, P0, P1, pdb, h)
+        state[b, 0], state[b, 1], state[b, 2] = x, y, th
+        state[b, 3], state[b, 4], state[b, 5] = xv, v, w
+        F_mean[b, 0], F_mean[b, 1] = S0 / n, S1 / n
+
+
+@_jit
 def _leader_period(
     robot,  # (B, 6) in/out
     E,  # (B, 2) in/out
@@ -183,21 +271,10 @@ def _leader_period(
                     u1 = _clip(u1, -um1, um1)
             u0 = _clip(u0, -alim[b, 0], alim[b, 0])
             u1 = _clip(u1, -alim[b, 1], alim[b, 1])
-            # ((t_1 + t_2 + ...) + coulomb_viscous) * scale, as the classes order it
-            if time_mode == 1:
-                F0, F1 = F_time[j, b, 0], F_time[j, b, 1]
-            elif time_mode == 2:
-                t = t0[b] + tau
-                F0 = _time_terms(leaves, tp, b, 0, t)
-                F1 = _time_terms(leaves, tp, b, 1, t)
-            else:
-                F0, F1 = 0.0, 0.0
-            if has_cv:
-                F0 = F0 + (cv[b, 0] * math.tanh(v / cv_eps) + cv[b, 2] * v)
-                F1 = F1 + (cv[b, 1] * math.tanh(w / cv_eps) + cv[b, 3] * w)
-            if has_scale:
-                F0 = F0 * scale[b]
-                F1 = F1 * scale[b]
+            F0, F1 = _disturbance(
+                F_time, j, b, t0[b] + tau, v, w, time_mode, leaves, tp, cv, cv_eps, has_cv,
+                scale, has_scale,
+            )  # fmt: skip
             _log(logbuf, logidx[0], j, b, u0, u1)
             _log(logbuf, logidx[1], j, b, ur0, ur1)
             _log(logbuf, logidx[2], j, b, s0, s1)
@@ -205,32 +282,7 @@ def _leader_period(
             _log(logbuf, logidx[4], j, b, F0, F1)
             _log(logbuf, logidx[5], j, b, v, w)
             _log(logbuf, logidx[6], j, b, vd0, vd1)
-            # RK4 of (2)+(22) with u, F held (dynamics.step_robot, method="rk4")
-            a0 = (u0 - F0) / P0
-            a1 = (u1 - F1) / P1
-            vm = v + (0.5 * h) * a0
-            wm = w + (0.5 * h) * a1
-            v1 = v + h * a0
-            w1 = w + h * a1
-            c, s = math.cos(th), math.sin(th)
-            dw = pdb * w
-            k1x, k1y, k1t = v * c - dw * s, v * s + dw * c, w
-            th2 = th + (0.5 * h) * k1t
-            c, s = math.cos(th2), math.sin(th2)
-            dw = pdb * wm
-            k2x, k2y, k2t = vm * c - dw * s, vm * s + dw * c, wm
-            th3 = th + (0.5 * h) * k2t
-            c, s = math.cos(th3), math.sin(th3)
-            k3x, k3y, k3t = vm * c - dw * s, vm * s + dw * c, wm
-            th4 = th + h * k3t
-            c, s = math.cos(th4), math.sin(th4)
-            dw = pdb * w1
-            k4x, k4y, k4t = v1 * c - dw * s, v1 * s + dw * c, w1
-            x = x + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-            y = y + (h / 6.0) * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
-            th = th + (h / 6.0) * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
-            xv = xv + h * v + (0.5 * h * h) * a0
-            v, w = v1, w1
+            x, y, th, xv, v, w = _rk4_plant(x, y, th, xv, v, w, u0, u1, F0, F1, P0, P1, pdb, h)
         robot[b, 0], robot[b, 1], robot[b, 2] = x, y, th
         robot[b, 3], robot[b, 4], robot[b, 5] = xv, v, w
         E[b, 0], E[b, 1] = E0, E1

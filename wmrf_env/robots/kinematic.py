@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 import wmrf_env._compiled as _compiled
@@ -29,11 +31,18 @@ def kinematic_substeps(
     if not (compiled and _compiled.ENABLED and method == "rk4"):
         return step_kinematics(pose, vel, dt, d, substeps=substeps, method=method)
     pose = np.asarray(pose, dtype=float)
-    shape = np.broadcast_shapes(pose.shape[:-1], np.shape(vel)[:-1], np.shape(d))
-    out = np.array(np.broadcast_to(pose, shape + (3,)), dtype=float, order="C")
-    v = np.array(np.broadcast_to(vel, shape + (2,)), dtype=float, order="C")
-    dd = np.array(np.broadcast_to(d, shape), dtype=float, order="C")
-    M = int(np.prod(shape, dtype=int))
+    vel = np.asarray(vel, dtype=float)
+    shape = pose.shape[:-1]
+    if vel.shape[:-1] == shape and np.ndim(d) == 0:  # the usual case: one shape, one d
+        out = np.array(pose, order="C")
+        v = np.ascontiguousarray(vel)
+        dd = np.full(shape, d, dtype=float)
+    else:
+        shape = np.broadcast_shapes(shape, vel.shape[:-1], np.shape(d))
+        out = np.array(np.broadcast_to(pose, shape + (3,)), dtype=float, order="C")
+        v = np.array(np.broadcast_to(vel, shape + (2,)), dtype=float, order="C")
+        dd = np.array(np.broadcast_to(d, shape), dtype=float, order="C")
+    M = math.prod(shape)
     _kernels.kinematic_kernel(
         out.reshape(M, 3), v.reshape(M, 2), float(dt), dd.reshape(M), int(substeps)
     )

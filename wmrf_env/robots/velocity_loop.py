@@ -11,6 +11,8 @@ MPC -> ATSMC: ``v^d`` is ramped linearly over the period from ``v^d(k-1)`` to ``
 
 from __future__ import annotations
 
+import math
+from collections import OrderedDict
 from collections.abc import Mapping
 from functools import lru_cache
 from typing import Any, NamedTuple, Protocol
@@ -106,7 +108,9 @@ def leader_period(
     n = inner_steps(T, dt)
     robot, ctrl, z_d0, vd_prev = loop
     t0 = np.asarray(t0, dtype=float)
-    if compiled and _compiled.ENABLED and method == "rk4" and np.all(np.isfinite(robot)):
+    # a finite sum means finite states (an overflow to inf only sends it to the numpy loop)
+    finite = math.isfinite(np.asarray(robot).sum())
+    if compiled and _compiled.ENABLED and method == "rk4" and finite:
         parts = compile_disturbance(disturbance)
         if parts is not None:
             return _compiled_period(
@@ -265,15 +269,105 @@ def _pack_terms(terms, batch: tuple[int, ...], B: int) -> tuple[np.ndarray, np.n
     return np.array(leaves, dtype=np.int64), np.array(tp, dtype=float, order="C")
 
 
+def _term_arrays(t: Disturbance) -> tuple[Any, ...]:
+    """The parameter arrays of a kernel leaf, in :func:`_pack_terms`' order."""
+    if isinstance(t, ConstantDisturbance):
+        return (t.value,)
+    if isinstance(t, SinusoidDisturbance):
+        return (t.amp, t.freq, t.phase)
+    assert isinstance(t, GaussianBumps)  # the third kind of leaf (see _leaves)
+    return (t.amp, t.center, t.width)
+
+
+def _signature(terms) -> list:
+    """The leaves' parameter values as bytes (with shapes and types): equal iff unchanged."""
+    sig = []
+    for t in terms:
+        for a in _term_arrays(t):
+            a = np.asarray(a)
+            sig.append((a.shape, a.dtype.str, a.tobytes()))
+    return sig
+
+
+#: packed leaves of the disturbances in use, by the leaves' ids and the batch shape; an entry
+#: holds its leaves (so their ids stay theirs) and their values when packed (a disturbance
+#: changed in place, e.g. by ``assign_rows`` at a reset, is packed again)
+_PACKED: OrderedDict[tuple, tuple] = OrderedDict()
+_PACKED_MAX = 32
+
+
+def _pack_terms_cached(terms, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_pack_terms`, reused while the leaves' values are unchanged."""
+    key = (tuple(map(id, terms)), batch)
+    sig = _signature(terms)
+    hit = _PACKED.get(key)
+    if hit is not None and hit[1] == sig:
+        _PACKED.move_to_end(key)
+        return hit[2]
+    out = _pack_terms(terms, batch, math.prod(batch))
+    for a in out:
+        a.flags.writeable = False  # shared between calls: the kernels only read them
+    _PACKED[key] = (terms, sig, out)
+    _PACKED.move_to_end(key)
+    while len(_PACKED) > _PACKED_MAX:
+        _PACKED.popitem(last=False)
+    return out
+
+
 @lru_cache(maxsize=64)
 def _packed_fixed(dist: Disturbance, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_pack_terms` of an immutable disturbance (the paper's (33), none), cached."""
     terms = _leaves(dist)
     assert terms is not None
-    out = _pack_terms(terms, batch, int(np.prod(batch, dtype=int)))
+    out = _pack_terms(terms, batch, math.prod(batch))
     for a in out:
         a.flags.writeable = False  # shared between calls: the kernel only reads them
     return out
+
+
+def fill_columns(inp: np.ndarray, batch: tuple[int, ...], a, lo: int, w: int) -> None:
+    """Columns ``lo:lo + w`` of a kernel's packed ``inp`` (B, k): ``a`` per robot or shared."""
+    a = np.asarray(a, dtype=float)
+    try:
+        if w == 1:
+            inp[:, lo] = a.reshape(-1) if a.ndim else a
+        else:
+            inp[:, lo : lo + w] = a.reshape(-1, w) if a.ndim > 1 else a
+    except ValueError:  # partly broadcast batch axes
+        shape = batch + (w,) if w > 1 else batch
+        inp[:, lo : lo + w] = np.broadcast_to(a, shape).reshape(len(inp), w)
+
+
+def scale_and_friction_columns(
+    inp: np.ndarray, batch: tuple[int, ...], parts: CompiledDisturbance, lo: int
+) -> None:
+    """Columns ``lo`` (the batch scale) and ``lo + 1 : lo + 5`` (Coulomb, viscous) of ``inp``."""
+    fill_columns(inp, batch, 1.0 if parts.scale is None else parts.scale, lo, 1)
+    inp[:, lo + 1 : lo + 5] = 0.0
+    if parts.coulomb_viscous is not None:
+        fill_columns(inp, batch, parts.coulomb_viscous.coulomb, lo + 1, 2)
+        fill_columns(inp, batch, parts.coulomb_viscous.viscous, lo + 3, 2)
+
+
+def packed_disturbance(
+    parts: CompiledDisturbance, batch: tuple[int, ...], n: int, time_only
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The kernels' time-only disturbance: ``(F_time, leaves, tp, time mode)``.
+
+    Leaves the kernel evaluates (mode 2), or for a class it does not know the values
+    ``time_only()`` returns for the ``n`` steps (shape ``(n,) + batch + (2,)``, mode 1), or
+    none (mode 0).
+    """
+    if parts.terms is not None:
+        if isinstance(parts.source, (PaperDisturbance, NoDisturbance)):
+            leaves, tp = _packed_fixed(parts.source, batch)
+        else:
+            leaves, tp = _pack_terms_cached(parts.terms, batch)
+        return _NO_LOG, leaves, tp, 2 if len(leaves) else 0
+    if parts.time is not None:  # a class the kernel does not know: evaluated by numpy
+        F = _c_array(time_only(), (n,) + batch + (2,)).reshape(n, math.prod(batch), 2)
+        return F, _NO_LEAVES, _NO_TP, 1
+    return _NO_LOG, _NO_LEAVES, _NO_TP, 0
 
 
 def _compiled_period(
@@ -283,7 +377,7 @@ def _compiled_period(
     """:func:`leader_period` by :func:`~wmrf_env.robots._kernels.leader_period_kernel`."""
     robot0, ctrl, z_d0, vd_prev = loop
     batch = robot0.shape[:-1]
-    B = int(np.prod(batch, dtype=int))
+    B = math.prod(batch)
     slope = (np.asarray(vd_new, dtype=float) - vd_prev) / T  # eq. (20), as ramp()
     cfg = atsmc.config
     state = np.empty((B, 10))
@@ -293,16 +387,7 @@ def _compiled_period(
     inp = np.empty((B, 19))
 
     def col(a, lo: int, w: int) -> None:
-        """Columns ``lo:lo + w`` of ``inp``: ``a`` per robot (batch shape) or shared."""
-        a = np.asarray(a, dtype=float)
-        try:
-            if w == 1:
-                inp[:, lo] = a.reshape(-1) if a.ndim else a
-            else:
-                inp[:, lo : lo + w] = a.reshape(-1, w) if a.ndim > 1 else a
-        except ValueError:  # partly broadcast batch axes
-            shape = batch + (w,) if w > 1 else batch
-            inp[:, lo : lo + w] = np.broadcast_to(a, shape).reshape(B, w)
+        fill_columns(inp, batch, a, lo, w)
 
     col(z_d0, 0, 2)
     col(vd_prev, 2, 2)
@@ -312,23 +397,13 @@ def _compiled_period(
     col(plant.d, 10, 1)
     col(plant.inertia_diag, 11, 2)
     col(t0, 13, 1)
-    col(1.0 if parts.scale is None else parts.scale, 14, 1)
-    inp[:, 15:19] = 0.0
-    if parts.coulomb_viscous is not None:
-        col(parts.coulomb_viscous.coulomb, 15, 2)
-        col(parts.coulomb_viscous.viscous, 17, 2)
-    F_time, leaves, tp, mode = _NO_LOG, _NO_LEAVES, _NO_TP, 0
-    if parts.terms is not None:
-        if isinstance(parts.source, (PaperDisturbance, NoDisturbance)):
-            leaves, tp = _packed_fixed(parts.source, batch)
-        else:
-            leaves, tp = _pack_terms(parts.terms, batch, B)
-        mode = 2 if len(leaves) else 0
-    elif parts.time is not None:  # a class the kernel does not know: evaluated by numpy
+    scale_and_friction_columns(inp, batch, parts, 14)
+
+    def time_only() -> np.ndarray:
         tau = (np.arange(n) * cfg.dt).reshape((n,) + (1,) * np.ndim(vd_prev))
-        vd_all = vd_prev + slope * tau
-        F = parts.time(t0 + tau[..., 0], vd_all)
-        F_time, mode = _c_array(F, (n,) + batch + (2,)).reshape(n, B, 2), 1
+        return parts.time(t0 + tau[..., 0], vd_prev + slope * tau)
+
+    F_time, leaves, tp, mode = packed_disturbance(parts, batch, n, time_only)
     cv = parts.coulomb_viscous
     umax = (np.inf, np.inf) if atsmc.u_max is None else atsmc.u_max
     fpars = np.array([cfg.dt, cfg.boundary_layer, 1.0 if cv is None else cv.v_eps, *umax])
@@ -337,16 +412,20 @@ def _compiled_period(
          torque_offset is not None, mode, cv is not None, parts.scale is not None],
         dtype=np.int64,
     )  # fmt: skip
-    sinks = [] if log is None else [(i, log[k]) for i, k in enumerate(_kernels.LOG_KEYS)]
-    sinks = [(i, a) for i, a in sinks if not getattr(a, "drops_records", False)]
-    logidx = np.full(7, -1, dtype=np.int64)
-    for slot, (i, _) in enumerate(sinks):
-        logidx[i] = slot
+    sinks: list[Any] = []  # arrays, or sinks with a shape
+    idx = [-1] * len(_kernels.LOG_KEYS)
+    if log is not None:
+        for i, k in enumerate(_kernels.LOG_KEYS):
+            sink = log[k]
+            if not getattr(sink, "drops_records", False):
+                idx[i] = len(sinks)
+                sinks.append(sink)
+    logidx = np.array(idx, dtype=np.int64)
     logbuf = np.empty((len(sinks), n, B, 2)) if sinks else _NO_LOGBUF
     _kernels.leader_period_kernel(
         state, inp, atsmc.kernel_gains, fpars, ipars, F_time, leaves, tp, logbuf, logidx
     )
-    for slot, (_, sink) in enumerate(sinks):
+    for slot, sink in enumerate(sinks):
         sink[log_start : log_start + n] = logbuf[slot].reshape((n,) + sink.shape[1:])
     robot = state[:, 0:6].copy()
     E, F_hat = state[:, 6:8].copy(), state[:, 8:10].copy()
