@@ -45,7 +45,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
         ),
     ),
     ("controllers", ("baselines",)),
-    ("views", ("wmrf_env.sb3", "wmrf_env.residual", "wmrf_env.loop")),
+    ("views", ("wmrf_env.sb3", "wmrf_env.residual", "wmrf_env.loop", "wmrf_env.wrappers")),
     ("training", ("training",)),
     ("bench", ("wmrf_env.bench",)),
     ("cli", ("wmrf_env.cli",)),

@@ -551,9 +551,11 @@ def test_v0_keeps_the_unlimited_velocity_tracked_torque():
 
 
 def test_unknown_keywords_are_type_errors_too_and_render_fps_is_real_time():
-    with pytest.raises(TypeError, match="bogus"):  # Python's and Gymnasium's convention
+    # Python's and Gymnasium's convention and wording (TorchRL's GymEnv relies on the words)
+    with pytest.raises(TypeError, match="got an unexpected keyword argument 'bogus'") as err:
         gym.make("wmrf_env/LeaderTracking-v1", bogus=1)
-    with pytest.raises(TypeError, match="bogus"):
+    assert isinstance(err.value, ValueError)  # and the package's own bad-input class
+    with pytest.raises(TypeError, match="unexpected keyword argument 'bogus'"):
         formation_v1.parallel_env(bogus=1)
     assert gym.make("wmrf_env/LeaderTracking-v1").unwrapped.metadata["render_fps"] == 100
     assert formation_v1.parallel_env().metadata["render_fps"] == 10  # velocity mode, 0.1 s

@@ -166,8 +166,9 @@ def from_mapping(cls: type, data: Mapping[str, Any], *, where: str | None = None
     unknown = sorted(set(data) - names)
     if unknown:
         raise UnknownKeywordError(
-            f"unknown key(s) for {label}: {', '.join(unknown)}; "
-            f"valid keys: {', '.join(sorted(names))}"
+            f"{label} got an unexpected keyword argument {unknown[0]!r} "
+            f"(unknown key(s) for {label}: {', '.join(unknown)}; "
+            f"valid keys: {', '.join(sorted(names))})"
         )
     hints = typing.get_type_hints(cls)
     kw = dict(data)
