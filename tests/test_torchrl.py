@@ -146,9 +146,7 @@ def test_pettingzoo_wrapper_rollout_is_the_env_stepped_directly(doc):
 
     records = _direct(step, lambda s: direct.reset(seed=s), direct.possible_agents)
 
-    env = PettingZooWrapper(
-        NumericInfos(formation_v1.parallel_env(**PZ_KW)), return_state=True
-    )
+    env = PettingZooWrapper(NumericInfos(formation_v1.parallel_env(**PZ_KW)), return_state=True)
     groups = env.group_map
 
     def write(td, actions):

@@ -210,7 +210,8 @@ class FormationEngine:
         """References, errors and formation states at the current time (computed once)."""
         if self._derived is None:
             rows = np.arange(self.B)
-            if all(tr is self.trajectories[0] for tr in self.trajectories):
+            trs = self.trajectories  # one shared trajectory (count: a C loop, identity first)
+            if trs.count(trs[0]) == len(trs):
                 both = self.trajectories[0](np.stack([self.t, self.t + self.cfg.lookahead]))
                 ref = ReferenceSample(*(x[0] for x in both))
                 ahead = ReferenceSample(*(x[1] for x in both))

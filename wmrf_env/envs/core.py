@@ -41,6 +41,7 @@ def check_action(name: str, a, shape: tuple[int, ...]) -> np.ndarray:
 
 #: ``infos[agent]["termination_code"]``: why an episode terminated (0: it did not)
 TERMINATION_CODES = {"": 0, "leader_diverged": 1, "formation_lost": 2, "non_finite_state": 3}
+_REASONS = np.array(sorted(TERMINATION_CODES, key=TERMINATION_CODES.__getitem__), dtype=object)
 
 
 class FormationTask:
@@ -91,12 +92,8 @@ class FormationTask:
         self.prev_action = a
         self.steps += 1
         finite = self.engine.finite_rows()
-        reasons = ["" for _ in range(self.B)]
         if not finite.all():
-            bad = np.nonzero(~finite)[0]
-            self.engine.restore_rows(snap, bad)
-            for b in bad:
-                reasons[b] = "non_finite_state"
+            self.engine.restore_rows(snap, np.nonzero(~finite)[0])
         if self.link is not None:  # a restored (non-finite) row did not step: nothing sent
             ok = np.flatnonzero(finite)
             if ok.size:
@@ -107,13 +104,10 @@ class FormationTask:
         lo, hi = self.cfg.rho_limits
         diverged = np.hypot(e[:, 0], e[:, 1]) > self.cfg.max_tracking_error
         lost = np.any((rho < lo) | (rho > hi), axis=-1) if self.n else np.zeros(self.B, bool)
-        for i in range(self.B):
-            if not reasons[i]:
-                if diverged[i]:
-                    reasons[i] = "leader_diverged"
-                elif lost[i]:
-                    reasons[i] = "formation_lost"
-        terminated = np.array([bool(r) for r in reasons])
+        # the first that holds: non-finite state, leader diverged, formation lost
+        codes = np.where(~finite, 3, np.where(diverged, 1, np.where(lost, 2, 0)))
+        reasons = _REASONS[codes].tolist()
+        terminated = codes != 0
         truncated = (self.steps >= self.max_steps) & ~terminated
         rewards = self.rewards(e, fe, a)
         self.last_rewards = rewards
