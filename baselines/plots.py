@@ -9,6 +9,7 @@ import numpy as np
 
 from baselines.mpc import rigid_follower_velocity
 from baselines.scenario import SimResult
+from wmrf_env.disturbances import PaperDisturbance
 
 
 def _plt():
@@ -71,30 +72,64 @@ def fig_trajectory(res: SimResult, title: str, path: Path) -> str:
     return _save(fig, path)
 
 
+def _bump_times(res: SimResult) -> list[tuple[float, str]]:
+    """The paper disturbance's bump centres, ``[(t, channel label)]``; none for others."""
+    dist = res.config.disturbance
+    if not isinstance(dist, PaperDisturbance):
+        return []
+    return [(float(dist.t_v), "longitudinal"), (float(dist.t_w), "steering")]
+
+
 def fig_leader_errors(res: SimResult, title: str, path: Path, zoom: bool = True) -> str:
+    """The leader's tracking errors (m, rad) over the run.
+
+    With ``zoom``, panels below show t >= 5 s and, under the paper's disturbance (33), the
+    windows of its two bumps.
+    """
     plt = _plt()
     e = res.leader_error
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    for j, lab in enumerate(("$e_x$ (m)", "$e_y$ (m)", r"$e_\theta$ (rad)")):
+    labels = ("$e_x$ (m)", "$e_y$ (m)", r"$e_\theta$ (rad)")
+    # (start, end, bump centre or None, label)
+    windows: list[tuple[float, float, float | None, str]] = []
+    if zoom:
+        windows.append((5.0, float(res.t[-1]), None, "t >= 5 s"))
+        for centre, channel in _bump_times(res):
+            windows.append((centre - 1.5, centre + 2.5, centre, f"{channel} bump at {centre:g} s"))
+    if windows:
+        fig = plt.figure(figsize=(9.0, 6.4))
+        grid = fig.add_gridspec(2, len(windows), height_ratios=(1.5, 1.0), hspace=0.35)
+        ax = fig.add_subplot(grid[0, :])
+        zooms = [fig.add_subplot(grid[1, k]) for k in range(len(windows))]
+    else:
+        fig, ax = plt.subplots(figsize=(9.0, 4.2))
+        zooms = []
+    for j, lab in enumerate(labels):
         ax.plot(res.t, e[:, j], lw=1.2, label=lab)
-    ax.axhline(0.05, color="gray", ls=":", lw=1)
+    ax.axhline(0.05, color="gray", ls=":", lw=1, label="+/-0.05 (the paper's bound)")
     ax.axhline(-0.05, color="gray", ls=":", lw=1)
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("tracking error")
+    ax.set_ylabel("tracking error (m, rad)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set_title(title)
-    if zoom:
-        ins = ax.inset_axes([0.45, 0.45, 0.52, 0.45])
-        m = res.t >= 5.0
+    for z, (t0, t1, tb, label) in zip(zooms, windows):
+        w = (res.t >= t0) & (res.t <= t1)
         for j in range(3):
-            ins.plot(res.t[m], e[m, j], lw=1)
-        ins.axhline(0.05, color="gray", ls=":", lw=1)
-        ins.axhline(-0.05, color="gray", ls=":", lw=1)
-        ins.set_ylim(-0.08, 0.08)
-        ins.set_title("t >= 5 s (bounds +/-0.05)", fontsize=7)
-        ins.tick_params(labelsize=7)
-        ins.grid(alpha=0.3)
+            z.plot(res.t[w], e[w, j], lw=1)
+        z.axhline(0.05, color="gray", ls=":", lw=1)
+        z.axhline(-0.05, color="gray", ls=":", lw=1)
+        if tb is None:
+            z.set_ylim(-0.08, 0.08)
+        else:  # the bump's centre; the scale follows the errors in the window
+            z.axvline(tb, color="k", ls="--", lw=0.8)
+            lim = max(0.01, 1.2 * float(np.max(np.abs(e[w]))))
+            z.set_ylim(-lim, lim)
+        z.set_title(f"zoom: {label}", fontsize=8)
+        z.set_xlabel("t (s)", fontsize=8)
+        z.tick_params(labelsize=7)
+        z.grid(alpha=0.3)
+    if zooms:
+        zooms[0].set_ylabel("m, rad", fontsize=8)
     return _save(fig, path)
 
 

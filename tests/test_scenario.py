@@ -225,3 +225,24 @@ def test_the_centred_average_has_no_sagging_ends():
     np.testing.assert_allclose(avg[:, 0], 3.0, rtol=0, atol=1e-12)
     np.testing.assert_allclose(avg[:, 1], 2.0 * tc, rtol=0, atol=1e-12)
     assert tc[0] == pytest.approx(0.0495) and tc[-1] == pytest.approx(0.9495)
+
+
+def test_the_leader_error_figure_zooms_on_the_paper_bumps(tmp_path):
+    """Under (33) the zoom panels are t >= 5 s and the windows of the bumps at t_v = 12 s and
+    t_w = 22 s; another disturbance gets the t >= 5 s panel only."""
+    pytest.importorskip("matplotlib")
+    from dataclasses import replace
+
+    import matplotlib.image as mpimg
+
+    from baselines.plots import _bump_times, fig_leader_errors
+    from wmrf_env.disturbances import NoDisturbance
+
+    cfg = replace(paper_scenario(True), duration=25.0)
+    res = simulate(cfg)
+    assert _bump_times(res) == [(12.0, "longitudinal"), (22.0, "steering")]
+    plain = simulate(replace(cfg, disturbance=NoDisturbance(), duration=6.0))
+    assert _bump_times(plain) == []
+    a = mpimg.imread(fig_leader_errors(res, "with bumps", tmp_path / "a.png"))
+    b = mpimg.imread(fig_leader_errors(plain, "without", tmp_path / "b.png"))
+    assert a.shape == b.shape  # the same layout: one row of zoom panels either way

@@ -66,7 +66,8 @@ def _compiled_hold(state, u, t, dt, substeps, plant, parts: CompiledDisturbance)
     fill_columns(inp, batch, t, 5, 1)
     scale_and_friction_columns(inp, batch, parts, 7)
 
-    def time_only() -> np.ndarray:
+    def time_only() -> np.ndarray:  # called only for a time-only class (parts.time)
+        assert parts.time is not None
         times = np.asarray(t, dtype=float)
         tau = (np.arange(substeps) * h).reshape((substeps,) + (1,) * times.ndim)
         return parts.time(
