@@ -1,7 +1,7 @@
 """PPO from RLlib (new API stack) on the PettingZoo formation env, one policy per role.
 
 The leader and the followers get one RLModule each (``"leader"``, ``"follower"``, the followers
-sharing theirs), trained by PPO on ``formation_v1.parallel_env()`` seen through RLlib's
+sharing theirs), trained by PPO on ``formation_v2.parallel_env()`` seen through RLlib's
 ``ParallelPettingZooEnv``. A few iterations on short episodes, to show the wiring::
 
     pip install torch && pip install -e ".[rllib]"
@@ -17,7 +17,7 @@ import argparse
 import math
 from typing import Any
 
-ENV_NAME = "wmrf_formation_v1"
+ENV_NAME = "wmrf_formation_v2"
 
 #: the env's keywords: 5 s episodes (50 steps of 0.1 s), the inner velocity loop at 10 ms
 ENV_CONFIG: dict[str, Any] = {"episode_seconds": 5.0, "inner_dt": 1e-2}
@@ -27,12 +27,12 @@ POLICIES = ("leader", "follower")
 
 
 def make_env(env_config: dict[str, Any]):
-    """``formation_v1.parallel_env(**env_config)`` as an RLlib ``MultiAgentEnv``."""
+    """``formation_v2.parallel_env(**env_config)`` as an RLlib ``MultiAgentEnv``."""
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
-    from wmrf_env import formation_v1
+    from wmrf_env import formation_v2
 
-    return ParallelPettingZooEnv(formation_v1.parallel_env(**env_config))
+    return ParallelPettingZooEnv(formation_v2.parallel_env(**env_config))
 
 
 def policy_for(agent_id: str, *args: Any, **kwargs: Any) -> str:

@@ -41,6 +41,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "wmrf_env.vector",
             "wmrf_env.formation_v0",
             "wmrf_env.formation_v1",
+            "wmrf_env.formation_v2",
             "wmrf_env.__init__",
         ),
     ),

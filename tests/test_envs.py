@@ -21,7 +21,7 @@ from pettingzoo.test import (
 import wmrf_env  # noqa: F401  (registers the ids)
 from baselines.policy import ReferencePolicy, rollout
 from baselines.scenario import paper_scenario, simulate
-from wmrf_env import formation_v0, formation_v1
+from wmrf_env import formation_v0, formation_v1, formation_v2
 from wmrf_env.config import FormationConfig, make_config
 from wmrf_env.envs import FormationEnv, FormationParallelEnv, LeaderTrackingEnv
 from wmrf_env.vector import FormationVectorEnv
@@ -115,16 +115,18 @@ def _episode_length(env, cap: int = 100_000) -> int:
     raise AssertionError("no truncation")
 
 
-def test_the_registry_holds_v0_and_v1_of_both_ids():
+def test_the_registry_holds_v0_v1_and_v2_of_both_ids():
     assert WMRF_IDS == [
         "wmrf_env/Formation-v0",
         "wmrf_env/Formation-v1",
+        "wmrf_env/Formation-v2",
         "wmrf_env/LeaderTracking-v0",
         "wmrf_env/LeaderTracking-v1",
+        "wmrf_env/LeaderTracking-v2",
     ]
 
 
-@pytest.mark.parametrize("env_id", [i for i in WMRF_IDS if i.endswith("-v1")])
+@pytest.mark.parametrize("env_id", [i for i in WMRF_IDS if i.endswith(("-v1", "-v2"))])
 @pytest.mark.parametrize("mode", MODES, ids=lambda m: "-".join(m.values()) or "default")
 def test_v1_time_limit_is_episode_seconds_over_step_dt(env_id, mode):
     kw = _mode_kwargs(env_id, mode)
@@ -193,6 +195,75 @@ def test_declared_spaces_match_returned_observations():
     o, _ = g.reset(seed=0)
     assert o.shape == g.observation_space.shape == (48,)
     assert g.observation_space.contains(o)
+
+
+def test_v2_bounds_are_tight_and_hold_every_observation_of_v1():
+    """formation_v2 / the -v2 ids: the same observations as v1 (same seeds, same actions),
+    inside bounds of +/-pi for the angle errors and slot angles, [-1, 1] for the previous
+    actions and [0, 1] for the episode fraction, through terminations; SuperSuit's agent
+    indicator (the smallest upper bound) is then 1, not OBS_LIMIT."""
+    kw = dict(preset="realistic", inner_dt=1e-2, n_followers=3, max_tracking_error=1.2)
+    v1, v2 = formation_v1.parallel_env(**kw), formation_v2.parallel_env(**kw)
+    assert v2.config.observation_bounds == "tight" and v1.config.observation_bounds == "limit"
+    # the Gymnasium views: each role's own bounds
+    lead = gym.make("wmrf_env/LeaderTracking-v2").observation_space
+    fol = gym.make("wmrf_env/Formation-v2").observation_space
+    assert lead.high[2] == np.float32(np.pi) and lead.low[11] == 0.0 and lead.high[11] == 1.0
+    assert np.all(lead.high[9:11] == 1.0) and np.all(fol.high[12 + 10 : 12 + 12] == 1.0)
+    assert np.all(fol.high[[13, 14, 20, 21]] == np.float32(np.pi)) and fol.low[19] == 0.0
+    # PettingZoo: one space for every agent, the union of the two roles' bounds
+    box = v2.observation_space("leader_0")
+    assert all(v2.observation_space(a) == box for a in v2.possible_agents)
+    np.testing.assert_array_equal(box.high, np.maximum(lead.high, fol.high[12:24]))
+    assert min(float(sp.high.min()) for sp in (lead, fol, box)) == 1.0
+    for a in v1.possible_agents:
+        assert np.all(v1.observation_space(a).high == np.float32(1e4))
+    rng = np.random.default_rng(0)
+    o1, _ = v1.reset(seed=3)
+    o2, _ = v2.reset(seed=3)
+    ends = 0
+    for _ in range(300):
+        if not v1.agents:
+            ends += 1
+            o1, _ = v1.reset()
+            o2, _ = v2.reset()
+        acts = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in v1.agents}
+        for a in v1.agents:
+            np.testing.assert_array_equal(o1[a], o2[a])
+            assert v2.observation_space(a).contains(o2[a]), a
+        o1, *_ = v1.step(acts)
+        o2, *_ = v2.step(acts)
+    assert ends >= 1  # episodes ended (terminated) and restarted on the way
+    g = gym.make("wmrf_env/Formation-v2", n_followers=3)
+    assert g.spec.reward_threshold == -2.0
+    assert g.observation_space.shape == (48,) and g.observation_space.high[11] == 1.0
+    noisy = formation_v2.parallel_env(obs_noise=0.01)  # noise on every component: +/-OBS_LIMIT
+    assert np.all(noisy.observation_space("leader_0").high == np.float32(1e4))
+    with pytest.raises(ValueError, match="observation_bounds must be one of"):
+        formation_v2.parallel_env(observation_bounds="loose")
+
+
+def test_pettingzoo_api_on_v2():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parallel_api_test(formation_v2.parallel_env(inner_dt=1e-2), num_cycles=100)
+        api_test(formation_v2.env(inner_dt=1e-2), num_cycles=100)
+
+
+@pytest.mark.slow
+def test_the_v2_reward_thresholds_are_the_reference_returns_rounded_down():
+    """The registered thresholds: the reference's mean return over seeds 0-4, rounded down to
+    one decimal (benchmarks/returns.py measures it; 40 s episodes)."""
+    import math
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from returns import episode_return
+
+    for env_id in ("wmrf_env/LeaderTracking-v2", "wmrf_env/Formation-v2"):
+        mean = float(np.mean([episode_return(env_id, s, "reference") for s in range(5)]))
+        assert gym.spec(env_id).reward_threshold == math.floor(mean * 10) / 10
 
 
 def _rollout_arrays(env, seed, n_steps, action_seed):

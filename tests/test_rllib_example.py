@@ -56,9 +56,9 @@ class Recorder(BaseParallelWrapper):
 def recording_env(env_config):
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
-    from wmrf_env import formation_v1
+    from wmrf_env import formation_v2
 
-    return ParallelPettingZooEnv(Recorder(formation_v1.parallel_env(**env_config)))
+    return ParallelPettingZooEnv(Recorder(formation_v2.parallel_env(**env_config)))
 
 
 def _example():

@@ -22,7 +22,7 @@ from torchrl.envs import GymEnv, GymWrapper, PettingZooWrapper  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 import wmrf_env  # noqa: E402, F401  (registers the ids)
-from wmrf_env import formation_v1  # noqa: E402
+from wmrf_env import formation_v2  # noqa: E402
 from wmrf_env.wrappers import NumericInfos  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested:UserWarning")
@@ -36,7 +36,7 @@ SNIPPET = re.search(r"```python\n(.*?)```", SECTION, flags=re.S).group(1)
 #: (terminated); near-zero actions keep it below for the 8 steps of 0.8 s (truncated)
 PZ_KW = {"inner_dt": 1e-2, "initial": "paper", "max_tracking_error": 1.6, "episode_seconds": 0.8}
 #: the same for the leader alone, in torque mode: 80 steps of 10 ms
-GYM_ID = "wmrf_env/LeaderTracking-v1"
+GYM_ID = "wmrf_env/LeaderTracking-v2"
 GYM_KW = {"initial": "paper", "max_tracking_error": 1.6, "episode_seconds": 0.8}
 SEED = 3
 
@@ -119,9 +119,9 @@ def test_docs_block_runs_and_prints_the_follower_reward_shape(doc):
     "kw", [PZ_KW, {"preset": "realistic", "n_followers": 3, "formation": "wedge", "inner_dt": 1e-2}]
 )
 def test_pettingzoo_wrapper_check_env_specs(doc, kw):
-    env = PettingZooWrapper(NumericInfos(formation_v1.parallel_env(**kw)), return_state=True)
+    env = PettingZooWrapper(NumericInfos(formation_v2.parallel_env(**kw)), return_state=True)
     check_env_specs(env, seed=0)
-    raw = formation_v1.parallel_env(**kw)
+    raw = formation_v2.parallel_env(**kw)
     groups = {
         "leader": ["leader_0"],
         "follower": [a for a in raw.possible_agents if a != "leader_0"],
@@ -136,7 +136,7 @@ def test_pettingzoo_wrapper_check_env_specs(doc, kw):
 
 
 def test_pettingzoo_wrapper_rollout_is_the_env_stepped_directly(doc):
-    direct = formation_v1.parallel_env(**PZ_KW)
+    direct = formation_v2.parallel_env(**PZ_KW)
     states = []
 
     def step(actions):
@@ -146,7 +146,7 @@ def test_pettingzoo_wrapper_rollout_is_the_env_stepped_directly(doc):
 
     records = _direct(step, lambda s: direct.reset(seed=s), direct.possible_agents)
 
-    env = PettingZooWrapper(NumericInfos(formation_v1.parallel_env(**PZ_KW)), return_state=True)
+    env = PettingZooWrapper(NumericInfos(formation_v2.parallel_env(**PZ_KW)), return_state=True)
     groups = env.group_map
 
     def write(td, actions):

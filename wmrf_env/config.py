@@ -44,6 +44,7 @@ InitialMode = Literal["paper", "random"]
 TrajectoryName = Literal["circle", "figure_eight", "line", "random_smooth"]
 Disturbed = Literal["leader", "all", "followers"]
 Role = Literal["leader", "follower"]
+ObservationBounds = Literal["limit", "tight"]
 FORMATIONS: tuple[str, ...] = get_args(FormationName)
 ACTION_MODES: tuple[str, ...] = get_args(ActionMode)
 DYNAMICS: tuple[str, ...] = get_args(Dynamics)
@@ -51,6 +52,7 @@ DISTURBANCES: tuple[str, ...] = get_args(DisturbanceMode)
 INITIAL: tuple[str, ...] = get_args(InitialMode)
 TRAJECTORIES: tuple[str, ...] = get_args(TrajectoryName)
 DISTURBED: tuple[str, ...] = get_args(Disturbed)
+OBSERVATION_BOUNDS: tuple[str, ...] = get_args(ObservationBounds)
 
 #: (role, action mode, dynamics) -> robot model name (:data:`wmrf_env.robots.ROBOT_MODELS`).
 #: A leader always has torque-level dynamics; in velocity mode the ATSMC tracks its command.
@@ -168,6 +170,10 @@ class FormationConfig:
     initial: InitialMode = "paper"  # "paper" or "random" initial offsets
     initial_noise: float = 0.5  # m / rad scale of "random" initial offsets
     obs_noise: float = 0.0  # std of Gaussian noise on observations (their units)
+    # The observation spaces' bounds (wmrf_env.interface.observation_bounds): "limit", every
+    # component within +/-OBS_LIMIT (the v1 envs); "tight", angles within +/-pi, previous
+    # actions within [-1, 1], the episode fraction within [0, 1] (the v2 envs).
+    observation_bounds: ObservationBounds = "limit"
     max_tracking_error: float = 5.0  # m, leader terminates beyond this
     rho_limits: tuple[float, float] = (0.05, 10.0)  # m, a follower outside terminates
     reward_theta_weight: float = 0.1
@@ -253,6 +259,11 @@ class FormationConfig:
         check_range("param_randomization", self.param_randomization, 0.0, 0.9)
         check_range("initial_noise", self.initial_noise, 0.0, 10.0)
         check_range("obs_noise", self.obs_noise, 0.0, 100.0)
+        if self.observation_bounds not in OBSERVATION_BOUNDS:
+            raise ValueError(
+                f"observation_bounds must be one of {OBSERVATION_BOUNDS}, "
+                f"got {self.observation_bounds!r}"
+            )
         check_range("max_tracking_error", self.max_tracking_error, 0.0, 1e3, lo_open=True)
         rl = check_pair("rho_limits", self.rho_limits, 0.0, 1e6, ordered="<")
         object.__setattr__(self, "rho_limits", rl)

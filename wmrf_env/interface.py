@@ -68,6 +68,42 @@ FOLLOWER_OBS = (
 OBS_LIMIT = 1e4
 
 
+def observation_bounds(cfg: FormationConfig, role: Role) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` float32 of a role's observation (:data:`LEADER_OBS` / :data:`FOLLOWER_OBS`).
+
+    ``cfg.observation_bounds == "limit"`` (the v1 envs): every component within
+    ``+/-OBS_LIMIT``. ``"tight"`` (the v2 envs): the angle errors ``e_theta``, ``e_psi``,
+    ``e_beta`` within ``+/-pi`` (they are wrapped), the slot angles ``psi_d``, ``beta_d``
+    within ``+/-pi`` (or the largest magnitude of a custom slot beyond it), ``rho_d`` within
+    ``[0, OBS_LIMIT]``, the previous actions within ``[-1, 1]`` and the episode fraction within
+    ``[0, 1]``; the unbounded quantities (position errors, velocities, references) within
+    ``+/-OBS_LIMIT``, as every component is clipped to its bounds. With observation noise
+    (``obs_noise > 0``) every component is noisy, so all are within ``+/-OBS_LIMIT``.
+    """
+    dim = len(LEADER_OBS) if role == "leader" else len(FOLLOWER_OBS)
+    low, high = np.full(dim, -OBS_LIMIT), np.full(dim, OBS_LIMIT)
+    if cfg.observation_bounds == "tight" and cfg.obs_noise == 0.0:
+        if role == "leader":
+            low[2], high[2] = -np.pi, np.pi  # e_theta
+            low[9:11], high[9:11] = -1.0, 1.0  # previous action
+            low[11], high[11] = 0.0, 1.0  # t / episode_seconds
+        else:
+            low[1:3], high[1:3] = -np.pi, np.pi  # e_psi, e_beta
+            slots = cfg.slots
+            ang = max(np.pi, float(np.max(np.abs(slots[:, 1:]), initial=0.0)))
+            low[7] = 0.0  # rho_d
+            low[8:10], high[8:10] = -ang, ang  # psi_d, beta_d
+            low[10:12], high[10:12] = -1.0, 1.0  # previous action
+    return low.astype(np.float32), high.astype(np.float32)
+
+
+def concatenated_bounds(cfg: FormationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the leader's observation followed by each follower's (the Formation view)."""
+    (llo, lhi), (flo, fhi) = observation_bounds(cfg, "leader"), observation_bounds(cfg, "follower")
+    n = cfg.n_followers
+    return np.concatenate([llo, np.tile(flo, n)]), np.concatenate([lhi, np.tile(fhi, n)])
+
+
 def follower_name(i: int) -> str:
     return f"follower_{i}"
 

@@ -32,13 +32,16 @@ from gymnasium.vector.utils import batch_space
 
 from wmrf_env.config import FormationConfig
 from wmrf_env.envs.core import (
-    FOLLOWER_OBS,
-    LEADER_OBS,
-    OBS_LIMIT,
     TERMINATION_CODES,
     FormationTask,
 )
-from wmrf_env.envs.formation_env import LeaderTrackingEnv, _resolve_config, v0_defaults
+from wmrf_env.envs.formation_env import (
+    LeaderTrackingEnv,
+    _resolve_config,
+    v0_defaults,
+    v2_defaults,
+)
+from wmrf_env.interface import concatenated_bounds, observation_bounds
 
 View = Literal["leader", "formation"]
 Autoreset = Literal["next_step", "same_step"]
@@ -99,8 +102,8 @@ class FormationVectorEnv(VectorEnv):
             self.task.max_steps = min(self.task.max_steps, int(max_episode_steps))
         n = cfg.n_followers
         self.n_robots = 1 + n
-        obs_dim = len(LEADER_OBS) + n * len(FOLLOWER_OBS)
-        self.single_observation_space = spaces.Box(-OBS_LIMIT, OBS_LIMIT, (obs_dim,), np.float32)
+        bounds = observation_bounds(cfg, "leader") if view == "leader" else concatenated_bounds(cfg)
+        self.single_observation_space = spaces.Box(*bounds, dtype=np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (2 * (1 + n),), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -253,6 +256,16 @@ def make_formation_vec(num_envs: int = 1, **kwargs) -> FormationVectorEnv:
     """``vector_entry_point`` of ``wmrf_env/Formation-v1``."""
     kwargs.pop("vectorization_mode", None)
     return FormationVectorEnv(num_envs, view="formation", **kwargs)
+
+
+def make_leader_vec_v2(num_envs: int = 1, **kwargs) -> FormationVectorEnv:
+    """``vector_entry_point`` of ``wmrf_env/LeaderTracking-v2``."""
+    return make_leader_vec(num_envs, **v2_defaults(kwargs))
+
+
+def make_formation_vec_v2(num_envs: int = 1, **kwargs) -> FormationVectorEnv:
+    """``vector_entry_point`` of ``wmrf_env/Formation-v2``."""
+    return make_formation_vec(num_envs, **v2_defaults(kwargs))
 
 
 def make_leader_vec_v0(num_envs: int = 1, **kwargs) -> FormationVectorEnv:

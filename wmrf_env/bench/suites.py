@@ -283,6 +283,7 @@ ADDED_FIELDS: dict[str, Any] = {
     "follower_robot": None,
     "limit_tracked_torque": True,
     "leader_link": asdict(LinkConfig()),
+    "observation_bounds": "limit",
 }
 #: Scenario fields added after standard-v1 was frozen, left out the same way.
 ADDED_SCENARIO_FIELDS: dict[str, Any] = {"comm_jitter": 0.0, "comm_dropout": 0.0}

@@ -21,6 +21,7 @@ from wmrf_env.interface import (
     action_scale,
     agent_names,
     follower_observations,
+    observation_bounds,
 )
 
 __all__ = ["FOLLOWER_OBS", "LEADER_OBS", "OBS_LIMIT", "FormationTask", "check_action"]
@@ -58,6 +59,9 @@ class FormationTask:
         self.steps = np.zeros(batch, dtype=np.int64)
         self.clipped = np.zeros((batch, 1 + self.n), dtype=bool)
         self.obs_dims = (len(LEADER_OBS), len(FOLLOWER_OBS))
+        # the spaces' bounds (float32), as float64 for clipping before the cast
+        self.obs_bounds = {r: observation_bounds(cfg, r) for r in ("leader", "follower")}
+        self._clip = {r: tuple(b.astype(np.float64) for b in v) for r, v in self.obs_bounds.items()}
         self.layout = StateLayout(self.n)
         self.state_dim = self.layout.dim
         self.max_steps = cfg.max_steps  # truncation; a time-limit wrapper may lower it
@@ -164,8 +168,8 @@ class FormationTask:
             for b, g in enumerate(rngs):
                 lo[b] += g.normal(0.0, cfg.obs_noise, lo.shape[1:])
                 fo[b] += g.normal(0.0, cfg.obs_noise, fo.shape[1:])
-        lo = np.clip(lo, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
-        fo = np.clip(fo, -OBS_LIMIT, OBS_LIMIT).astype(np.float32)
+        lo = np.clip(lo, *self._clip["leader"]).astype(np.float32)
+        fo = np.clip(fo, *self._clip["follower"]).astype(np.float32)
         return lo, fo
 
     def state(self) -> np.ndarray:

@@ -17,12 +17,11 @@ from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from wmrf_env.config import FormationConfig, make_config
 from wmrf_env.envs.core import (
-    FOLLOWER_OBS,
-    LEADER_OBS,
     OBS_LIMIT,
     FormationTask,
     check_action,
 )
+from wmrf_env.interface import concatenated_bounds, observation_bounds
 from wmrf_env.render import Canvas, HumanWindow, draw_scene
 
 RENDER_MODES = ["human", "rgb_array"]
@@ -58,6 +57,28 @@ def v0_defaults(kwargs: dict[str, Any]) -> dict[str, Any]:
     if kwargs.get("config") is None:
         kwargs = {"limit_tracked_torque": False, **kwargs}
     return kwargs
+
+
+def v2_defaults(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of a v2 env (``formation_v2``, the ``-v2`` ids).
+
+    Tight observation bounds (``observation_bounds="tight"``, see
+    :func:`wmrf_env.interface.observation_bounds`), unless a ``config`` is given (it says for
+    itself).
+    """
+    if kwargs.get("config") is None:
+        kwargs = {"observation_bounds": "tight", **kwargs}
+    return kwargs
+
+
+def leader_tracking_v2(**kwargs: Any) -> LeaderTrackingEnv:
+    """Entry point of ``wmrf_env/LeaderTracking-v2``."""
+    return LeaderTrackingEnv(**v2_defaults(kwargs))
+
+
+def formation_env_v2(**kwargs: Any) -> FormationEnv:
+    """Entry point of ``wmrf_env/Formation-v2``."""
+    return FormationEnv(**v2_defaults(kwargs))
 
 
 def leader_tracking_v0(**kwargs: Any) -> LeaderTrackingEnv:
@@ -299,10 +320,11 @@ class FormationParallelEnv(_GlobalState, ParallelEnv):
         self.possible_agents = list(self.task.agents)
         self.agents: list[str] = []
         no, nf = self.task.obs_dims
-        self._obs_spaces = {
-            a: spaces.Box(-OBS_LIMIT, OBS_LIMIT, (no if a == "leader_0" else nf,), np.float32)
-            for a in self.possible_agents
-        }
+        # one space for every agent (as PettingZoo's API test recommends): the union of the
+        # leader's and the followers' bounds
+        (llo, lhi), (flo, fhi) = self.task.obs_bounds["leader"], self.task.obs_bounds["follower"]
+        box = spaces.Box(np.minimum(llo, flo), np.maximum(lhi, fhi), dtype=np.float32)
+        self._obs_spaces = {a: box for a in self.possible_agents}
         self._act_spaces = {
             a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
         }
@@ -406,6 +428,9 @@ def aec_env(parallel: FormationParallelEnv, ordered: bool = True):
 GYM_VERSION_HISTORY = """
     ## Version History
 
+    * v2: tight observation bounds (angles within +/-pi, previous actions within [-1, 1],
+      the episode fraction within [0, 1]; ``wmrf_env.interface.observation_bounds``), and a
+      ``reward_threshold`` (the reference controller's mean return); otherwise v1.
     * v1: the time limit is decided by the configuration alone (``episode_seconds / step_dt``
       steps in every action mode); v0's registered step limit overrode it.
     * v0: initial release.
@@ -546,7 +571,7 @@ class LeaderTrackingEnv(_GymBase):
         if cfg.n_followers != 0:
             raise ValueError(f"n_followers must be 0 for LeaderTracking, got {cfg.n_followers}")
         act = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        return act, spaces.Box(-OBS_LIMIT, OBS_LIMIT, (len(LEADER_OBS),), np.float32)
+        return act, spaces.Box(*observation_bounds(cfg, "leader"), dtype=np.float32)
 
     def _observation(self) -> np.ndarray:
         return self.task.observations(self.np_random)[0][0]
@@ -607,8 +632,7 @@ class FormationEnv(_GymBase):
     def _spaces(self, cfg: FormationConfig) -> tuple[spaces.Box, spaces.Box]:
         n = cfg.n_followers
         act = spaces.Box(-1.0, 1.0, (2 * (1 + n),), np.float32)
-        obs_dim = len(LEADER_OBS) + n * len(FOLLOWER_OBS)
-        return act, spaces.Box(-OBS_LIMIT, OBS_LIMIT, (obs_dim,), np.float32)
+        return act, spaces.Box(*concatenated_bounds(cfg), dtype=np.float32)
 
     def _observation(self) -> np.ndarray:
         lo, fo = self.task.observations(self.np_random)
