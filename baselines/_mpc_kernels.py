@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from wmrf_env._compiled import jit
+from wmrf_env.robots._kernels import wrap as _wrap
 
 
 @jit
@@ -290,12 +291,6 @@ def post_solve(
 
 
 @jit
-def _wrap(a):
-    """``wrap_angle`` of one angle: ``pi - remainder(pi - a, 2 pi)`` with numpy's remainder."""
-    return np.pi - np.remainder(np.pi - a, 2.0 * np.pi)
-
-
-@jit
 def leader_period_data(
     pose, ref_pose, ref_vel, d, include_d, T, u_abs, u_min, u_max,
     A_T, B_T, w_T, x_err, u_prev, u_lo, u_hi, u_stop,
@@ -447,21 +442,3 @@ def shortcut_qp(
             if soft:
                 x[q, nz] = 0.0
             status[q] = 1
-
-
-@jit
-def poses_to_formation_kernel(leader_pose, follower_pose, d, out):
-    """``wmrf_env.formation.poses_to_formation`` for (B, 3) leaders and (B, n, 3) followers.
-
-    Eqs. (6), (7), (10) with ``atan2``, in the numpy function's order, into ``out`` (B, n, 3).
-    """
-    for b in range(follower_pose.shape[0]):
-        thl = leader_pose[b, 2]
-        cx = leader_pose[b, 0] - d * math.cos(thl)
-        cy = leader_pose[b, 1] - d * math.sin(thl)
-        for i in range(follower_pose.shape[1]):
-            rx = cx - follower_pose[b, i, 0]  # eq. (6)
-            ry = cy - follower_pose[b, i, 1]
-            out[b, i, 0] = math.hypot(rx, ry)  # eq. (7)
-            out[b, i, 1] = _wrap(math.atan2(ry, rx) - thl + math.pi)  # eq. (10)
-            out[b, i, 2] = _wrap(thl - follower_pose[b, i, 2])

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 import wmrf_env._compiled as _compiled
-from baselines._mpc_kernels import poses_to_formation_kernel
 from baselines.classical import ClassicalConfig, kanayama
 from baselines.mpc import (
     BatchedFollowerMPC,
@@ -25,6 +24,7 @@ from baselines.mpc import (
 from wmrf_env._validation import check_nonnegative, check_range
 from wmrf_env.formation import formation_to_pose, poses_to_formation, wrap_angle
 from wmrf_env.params import RobotParams
+from wmrf_env.robots._kernels import poses_to_formation_kernel
 from wmrf_env.robots.atsmc import ATSMC, ATSMCConfig
 from wmrf_env.robots.velocity_loop import (
     INNER_LOG_KEYS,
@@ -196,7 +196,7 @@ class ReferenceController:
             if _compiled.ENABLED:  # the same eqs. (6), (7), (10), compiled
                 X = np.empty((B, n, 3))
                 poses_to_formation_kernel(
-                    np.ascontiguousarray(lp), np.ascontiguousarray(fp), float(d), X
+                    np.ascontiguousarray(lp), np.ascontiguousarray(fp), np.full(B, float(d)), X
                 )
             else:
                 X = poses_to_formation(lp[:, None, :], fp, d)

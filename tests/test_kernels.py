@@ -447,3 +447,24 @@ def test_the_compiled_shortcut_and_linearisations_are_the_numpy_ones(monkeypatch
     assert ra == rb  # statuses, iterations (0 for the shortcut) and fallbacks exactly
     iters = [i for _, it, _ in ra for i in it]
     assert 0 in iters and max(iters) > 0  # both the shortcut and DAQP solved some QPs
+
+
+@pytest.mark.parametrize("n", [0, 3])
+def test_the_engine_errors_kernel_is_the_geometry_of_formation_py(n):
+    """``e``, ``X`` and ``X - X^d`` of 200 random leaders and followers (angles far outside
+    (-pi, pi]) by the kernel and by wmrf_env.formation's numpy functions, within 1e-14."""
+    from wmrf_env.formation import formation_error, poses_to_formation, wrap_angle
+    from wmrf_env.robots._kernels import errors_kernel
+
+    rng = np.random.default_rng(0)
+    B = 200
+    L, F = rng.uniform(-9, 9, (B, 6)), rng.uniform(-9, 9, (B, n, 6))
+    R, S, d = rng.uniform(-9, 9, (B, 3)), rng.uniform(-4, 4, (n, 3)), rng.uniform(0, 0.3, B)
+    e, X, fe = np.empty((B, 3)), np.empty((B, n, 3)), np.empty((B, n, 3))
+    errors_kernel(L, F, R, S, d, e, X, fe)
+    e_ref = L[:, :3] - R
+    e_ref[:, 2] = wrap_angle(e_ref[:, 2])
+    X_ref = poses_to_formation(L[:, None, :3], F[..., :3], d[:, None])
+    for a, b in ((e, e_ref), (X, X_ref), (fe, formation_error(X_ref, S[None]))):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-14)
+    assert np.all(np.abs(fe[..., 1:]) <= np.pi)

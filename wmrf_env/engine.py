@@ -19,6 +19,7 @@ from typing import NamedTuple, cast
 
 import numpy as np
 
+import wmrf_env._compiled as _compiled
 from wmrf_env.config import (
     PAPER_FOLLOWER_OFFSET,
     PAPER_LEADER_OFFSET,
@@ -36,7 +37,7 @@ from wmrf_env.disturbances import (
 from wmrf_env.dynamics import POSE, initial_robot_state
 from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation, wrap_angle
 from wmrf_env.params import RobotParams
-from wmrf_env.robots import PlantArrays, RobotModel, StepContext
+from wmrf_env.robots import PlantArrays, RobotModel, StepContext, _kernels
 from wmrf_env.trajectories import ReferenceSample
 
 
@@ -218,12 +219,21 @@ class FormationEngine:
             else:
                 ref = self._reference_rows(self.t, rows)
                 ahead = self._reference_rows(self.t + self.cfg.lookahead, rows)
-            e = self.leader[:, POSE] - ref.pose
-            e[:, 2] = wrap_angle(e[:, 2])
-            X = poses_to_formation(
-                self.leader[:, None, POSE], self.followers[..., POSE], self.leader_d()
-            )
-            fe = formation_error(X, self.slots[None])
+            if _compiled.ENABLED:  # the same equations, compiled (tests/test_kernels.py)
+                e, X = np.empty((self.B, 3)), np.empty((self.B, self.n, 3))
+                fe = np.empty((self.B, self.n, 3))
+                d = np.asarray(self.leader_d(), dtype=float).reshape(-1)
+                _kernels.errors_kernel(
+                    self.leader, self.followers, np.ascontiguousarray(ref.pose, dtype=float),
+                    self.slots, np.ascontiguousarray(np.broadcast_to(d, self.B)), e, X, fe,
+                )  # fmt: skip
+            else:
+                e = self.leader[:, POSE] - ref.pose
+                e[:, 2] = wrap_angle(e[:, 2])
+                X = poses_to_formation(
+                    self.leader[:, None, POSE], self.followers[..., POSE], self.leader_d()
+                )
+                fe = formation_error(X, self.slots[None])
             self._derived = Derived(ref, ahead, e, X, fe)
         return self._derived
 

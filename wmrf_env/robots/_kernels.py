@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from wmrf_env._compiled import jit as _jit
 
 #: anti-windup modes of the kernel, by ATSMCConfig.anti_windup
@@ -331,3 +333,50 @@ def leader_period_kernel(state, inp, gains, fpars, ipars, F_time, leaves, tp, lo
         ipars[5], F_time, leaves, tp, inp[:, 15:19], fpars[2], ipars[6] != 0, inp[:, 14],
         ipars[7] != 0, logbuf, logidx,
     )  # fmt: skip
+
+
+@_jit
+def wrap(a):
+    """``wmrf_env.formation.wrap_angle`` of one angle: ``pi - remainder(pi - a, 2 pi)``."""
+    return np.pi - np.remainder(np.pi - a, 2.0 * np.pi)
+
+
+@_jit
+def poses_to_formation_kernel(leader_pose, follower_pose, d, out):
+    """``wmrf_env.formation.poses_to_formation`` for (B, 3) leaders and (B, n, 3) followers.
+
+    Eqs. (6), (7), (10) with ``atan2``, in the numpy function's order, into ``out`` (B, n, 3);
+    ``d`` (B,) is each leader's centroid offset.
+    """
+    for b in range(follower_pose.shape[0]):
+        thl = leader_pose[b, 2]
+        cx = leader_pose[b, 0] - d[b] * math.cos(thl)
+        cy = leader_pose[b, 1] - d[b] * math.sin(thl)
+        for i in range(follower_pose.shape[1]):
+            rx = cx - follower_pose[b, i, 0]  # eq. (6)
+            ry = cy - follower_pose[b, i, 1]
+            out[b, i, 0] = math.hypot(rx, ry)  # eq. (7)
+            out[b, i, 1] = wrap(math.atan2(ry, rx) - thl + math.pi)  # eq. (10)
+            out[b, i, 2] = wrap(thl - follower_pose[b, i, 2])
+
+
+@_jit
+def errors_kernel(leader, followers, ref_pose, slots, d, e, X, fe):
+    """The engine's derived errors, for B envs in one call.
+
+    ``e = q_l - q_r`` (B, 3), theta wrapped; the formation states ``X`` (B, n, 3) by
+    :func:`poses_to_formation_kernel`; ``fe = X - X^d`` with its angles wrapped
+    (``wmrf_env.formation.formation_error``). ``leader`` (B, 6) and ``followers`` (B, n, 6)
+    are robot states, ``slots`` (n, 3), ``d`` (B,).
+    """
+    B = leader.shape[0]
+    for b in range(B):
+        e[b, 0] = leader[b, 0] - ref_pose[b, 0]
+        e[b, 1] = leader[b, 1] - ref_pose[b, 1]
+        e[b, 2] = wrap(leader[b, 2] - ref_pose[b, 2])
+    poses_to_formation_kernel(leader[:, 0:3], followers[:, :, 0:3], d, X)
+    for b in range(B):
+        for i in range(X.shape[1]):
+            fe[b, i, 0] = X[b, i, 0] - slots[i, 0]
+            fe[b, i, 1] = wrap(X[b, i, 1] - slots[i, 1])
+            fe[b, i, 2] = wrap(X[b, i, 2] - slots[i, 2])

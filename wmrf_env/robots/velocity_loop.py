@@ -206,7 +206,26 @@ def _paper_leaves(d: PaperDisturbance) -> tuple[Disturbance, ...]:
     )
 
 
+#: compile_disturbance's results by the disturbance's id; an entry holds the disturbance (so
+#: its id stays its own). Disturbances are frozen: the structure a result describes cannot
+#: change, and the parameter arrays it refers to are read at each call.
+_COMPILED: OrderedDict[int, tuple[Disturbance, CompiledDisturbance | None]] = OrderedDict()
+
+
 def compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
+    """:func:`_compile_disturbance`, reused for the same disturbance object."""
+    hit = _COMPILED.get(id(dist))
+    if hit is not None and hit[0] is dist:
+        _COMPILED.move_to_end(id(dist))
+        return hit[1]
+    out = _compile_disturbance(dist)
+    _COMPILED[id(dist)] = (dist, out)
+    while len(_COMPILED) > _PACKED_MAX:
+        _COMPILED.popitem(last=False)
+    return out
+
+
+def _compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
     """``dist`` in the kernel's form (see :class:`CompiledDisturbance`).
 
     A :class:`~wmrf_env.disturbances.CoulombViscous` term is taken when it comes last in a
