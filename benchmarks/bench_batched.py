@@ -34,15 +34,25 @@ from wmrf_env.vector import FormationVectorEnv  # noqa: E402
 TORQUE = dict(leader_action="torque", follower_action="torque", follower_dynamics="torque")
 
 
+#: a timed row is split into this many windows and reports the fastest one: a shared machine's
+#: speed moves between phases (up to 2x apart here), and the best window is the row's speed
+#: in the fast phase, comparable between rows of one run
+WINDOWS = 6
+
+
 def _timed(fn, seconds: float) -> float:
-    """Calls per second of ``fn`` over about ``seconds`` (after one warm-up call)."""
+    """Calls per second of ``fn``: the best of :data:`WINDOWS` windows of ``seconds /
+    WINDOWS`` each (at least one call per window), after one warm-up call."""
     fn()
-    n = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        fn()
-        n += 1
-    return n / (time.perf_counter() - t0)
+    best = 0.0
+    for _ in range(WINDOWS):
+        n = 0
+        t0 = time.perf_counter()
+        while n == 0 or time.perf_counter() - t0 < seconds / WINDOWS:
+            fn()
+            n += 1
+        best = max(best, n / (time.perf_counter() - t0))
+    return best
 
 
 def random_rows(seconds: float, skip_vmas: bool) -> list[tuple]:

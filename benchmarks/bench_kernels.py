@@ -3,7 +3,10 @@
     pip install -e ".[bench,rl]"   # mpe2 and vmas for the peer rows
     python benchmarks/bench_kernels.py [--seconds 3] [--skip-peers] [--skip-cold]
 
-Rows (1 process; BLAS, numba and torch at 1 thread each; peers at their defaults):
+Rows (1 process; BLAS, numba and torch at 1 thread each; peers at their defaults; each
+throughput row is its best window of ``--seconds / 6``, the rows of a table taking their
+windows in turn for 6 rounds, and the paper rows the best of ``--repeats`` runs, since the
+machine's speed moves between phases):
 
 1. the paper's 40 s main run (1 ms ATSMC inner loop, 1,200 QPs) with its breakdown: the
    leader's inner-loop kernel, the followers' kinematics, the MPC's own work and the DAQP
@@ -37,7 +40,7 @@ from contextlib import contextmanager  # noqa: E402
 import daqp  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_batched import _timed  # noqa: E402  (benchmarks/ is on the path of a script)
-from bench_envs import _time_parallel  # noqa: E402
+from bench_envs import _parallel_chunk, interleaved  # noqa: E402
 
 from baselines import paper, scenario  # noqa: E402
 from baselines.policy import ReferencePolicy  # noqa: E402
@@ -114,14 +117,28 @@ def paper_cli_row() -> float:
     return time.perf_counter() - t0
 
 
+def _interleaved(steppers: list[tuple[str, object, bool]], seconds: float) -> dict[str, float]:
+    """:func:`bench_envs.interleaved` of ``(label, chunk, kernels on)`` rows."""
+
+    def with_kernels(chunk, on):
+        def run() -> int:
+            with kernels(on):
+                return chunk()
+
+        return run
+
+    return interleaved([(label, with_kernels(c, on)) for label, c, on in steppers], seconds)
+
+
 def single_rows(seconds: float, peers: bool) -> list[tuple]:
-    rows = []
+    steppers = []
     for label, kw in (("default (velocity mode, 1 ms ATSMC)", {}), ("torque mode", TORQUE)):
         for on in (True, False):
             with kernels(on):
-                sps, _ = _time_parallel(formation_v0.parallel_env(**kw), seconds)
+                chunk = _parallel_chunk(formation_v0.parallel_env(**kw))
             tag = "compiled" if on else "numpy"
-            rows.append((f"formation_v0.parallel_env(), {label}, {tag}", sps, 3 * sps))
+            steppers.append((f"formation_v0.parallel_env(), {label}, {tag}", chunk, on))
+    missing = None
     if peers:
         try:
             import mpe2
@@ -134,15 +151,18 @@ def single_rows(seconds: float, peers: bool) -> list[tuple]:
                 from mpe2 import simple_spread_v3 as spread
 
                 name = "simple_spread_v3"
-            sps, _ = _time_parallel(spread.parallel_env(N=3, continuous_actions=True), seconds)
-            rows.append((f"mpe2 {mpe2.__version__} {name} (N = 3, continuous)", sps, 3 * sps))
+            env = spread.parallel_env(N=3, continuous_actions=True)
+            label = f"mpe2 {mpe2.__version__} {name} (N = 3, continuous)"
+            steppers.append((label, _parallel_chunk(env), True))
         except ImportError:
-            rows.append(("mpe2: not installed (pip install mpe2)", np.nan, np.nan))
-    return rows
+            missing = ("mpe2: not installed (pip install mpe2)", np.nan, np.nan)
+    rates = _interleaved(steppers, seconds * len(steppers))
+    rows = [(label, sps, 3 * sps) for label, sps in rates.items()]
+    return rows + ([missing] if missing else [])
 
 
 def batched_rows(seconds: float, peers: bool, B: int = 1024) -> list[tuple]:
-    rows = []
+    steppers = []
     for label, kw in (("default (velocity mode, 1 ms ATSMC)", {}), ("torque mode", TORQUE)):
         for on in (True, False):
             with kernels(on):
@@ -151,13 +171,14 @@ def batched_rows(seconds: float, peers: bool, B: int = 1024) -> list[tuple]:
                 acts = np.random.default_rng(0).uniform(-1, 1, (16,) + env.action_space.shape)
                 k = [0]
 
-                def step(env=env, acts=acts, k=k):
+                def step(env=env, acts=acts, k=k) -> int:
                     env.step(acts[k[0] % 16])
                     k[0] += 1
+                    return B
 
-                sps = _timed(step, seconds) * B
             tag = "compiled" if on else "numpy"
-            rows.append((f"FormationVectorEnv({B}), {label}, {tag}", sps, 3 * sps))
+            steppers.append((f"FormationVectorEnv({B}), {label}, {tag}", step, on))
+    missing = None
     if peers:
         try:
             import torch
@@ -168,12 +189,19 @@ def batched_rows(seconds: float, peers: bool, B: int = 1024) -> list[tuple]:
                 "navigation", num_envs=B, device="cpu", continuous_actions=True, n_agents=3, seed=0
             )
             venv.reset()
-            acts = [venv.get_random_action(a) for a in venv.agents]
-            sps = _timed(lambda: venv.step(acts), seconds) * B
-            rows.append((f"VMAS {vmas.__version__} navigation({B}), 3 agents, CPU", sps, 3 * sps))
+            vacts = [venv.get_random_action(a) for a in venv.agents]
+
+            def vstep() -> int:
+                venv.step(vacts)
+                return B
+
+            label = f"VMAS {vmas.__version__} navigation({B}), 3 agents, CPU"
+            steppers.append((label, vstep, True))
         except ImportError:
-            rows.append(("VMAS: not installed (pip install vmas)", np.nan, np.nan))
-    return rows
+            missing = ("VMAS: not installed (pip install vmas)", np.nan, np.nan)
+    rates = _interleaved(steppers, seconds * len(steppers))
+    rows = [(label, sps, 3 * sps) for label, sps in rates.items()]
+    return rows + ([missing] if missing else [])
 
 
 def reference_rows(seconds: float) -> list[tuple]:

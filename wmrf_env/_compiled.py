@@ -27,3 +27,14 @@ def jit(fn):
     if not HAVE_NUMBA:
         return fn
     return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+def jit_inline(fn):
+    """:func:`jit` inlined into its compiled callers (numba's ``inline="always"``).
+
+    For helpers that take many arguments or return tuples, which LLVM would otherwise keep
+    as calls inside the kernels' inner loops.
+    """
+    if not HAVE_NUMBA:
+        return fn
+    return numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from wmrf_env._compiled import jit as _jit
+from wmrf_env._compiled import jit_inline as _jit_inline
 
 #: anti-windup modes of the kernel, by ATSMCConfig.anti_windup
 AW_MODES = {"none": 0, "projection": 1, "conditional": 2}
@@ -75,7 +76,7 @@ def _time_terms(leaves, tp, b, ch, t):
     return F
 
 
-@_jit
+@_jit_inline
 def _disturbance(
     F_time, j, b, t, v, w, time_mode, leaves, tp, cv, cv_eps, has_cv, scale, has_scale
 ):  # fmt: skip
@@ -100,7 +101,7 @@ def _disturbance(
     return F0, F1
 
 
-@_jit
+@_jit_inline
 def _rk4_plant(x, y, th, xv, v, w, u0, u1, F0, F1, P0, P1, pdb, h):
     """One RK4 step of (2)+(22) with ``u``, ``F_bar`` held (``dynamics.step_robot``)."""
     a0 = (u0 - F0) / P0
@@ -273,10 +274,21 @@ def _leader_period(
                     u1 = _clip(u1, -um1, um1)
             u0 = _clip(u0, -alim[b, 0], alim[b, 0])
             u1 = _clip(u1, -alim[b, 1], alim[b, 1])
-            F0, F1 = _disturbance(
-                F_time, j, b, t0[b] + tau, v, w, time_mode, leaves, tp, cv, cv_eps, has_cv,
-                scale, has_scale,
-            )  # fmt: skip
+            # ((t_1 + t_2 + ...) + coulomb_viscous) * scale, as the classes order it
+            if time_mode == 1:
+                F0, F1 = F_time[j, b, 0], F_time[j, b, 1]
+            elif time_mode == 2:
+                t = t0[b] + tau
+                F0 = _time_terms(leaves, tp, b, 0, t)
+                F1 = _time_terms(leaves, tp, b, 1, t)
+            else:
+                F0, F1 = 0.0, 0.0
+            if has_cv:
+                F0 = F0 + (cv[b, 0] * math.tanh(v / cv_eps) + cv[b, 2] * v)
+                F1 = F1 + (cv[b, 1] * math.tanh(w / cv_eps) + cv[b, 3] * w)
+            if has_scale:
+                F0 = F0 * scale[b]
+                F1 = F1 * scale[b]
             _log(logbuf, logidx[0], j, b, u0, u1)
             _log(logbuf, logidx[1], j, b, ur0, ur1)
             _log(logbuf, logidx[2], j, b, s0, s1)
@@ -284,7 +296,32 @@ def _leader_period(
             _log(logbuf, logidx[4], j, b, F0, F1)
             _log(logbuf, logidx[5], j, b, v, w)
             _log(logbuf, logidx[6], j, b, vd0, vd1)
-            x, y, th, xv, v, w = _rk4_plant(x, y, th, xv, v, w, u0, u1, F0, F1, P0, P1, pdb, h)
+            # RK4 of (2)+(22) with u, F held (dynamics.step_robot, method="rk4")
+            a0 = (u0 - F0) / P0
+            a1 = (u1 - F1) / P1
+            vm = v + (0.5 * h) * a0
+            wm = w + (0.5 * h) * a1
+            v1 = v + h * a0
+            w1 = w + h * a1
+            c, s = math.cos(th), math.sin(th)
+            dw = pdb * w
+            k1x, k1y, k1t = v * c - dw * s, v * s + dw * c, w
+            th2 = th + (0.5 * h) * k1t
+            c, s = math.cos(th2), math.sin(th2)
+            dw = pdb * wm
+            k2x, k2y, k2t = vm * c - dw * s, vm * s + dw * c, wm
+            th3 = th + (0.5 * h) * k2t
+            c, s = math.cos(th3), math.sin(th3)
+            k3x, k3y, k3t = vm * c - dw * s, vm * s + dw * c, wm
+            th4 = th + h * k3t
+            c, s = math.cos(th4), math.sin(th4)
+            dw = pdb * w1
+            k4x, k4y, k4t = v1 * c - dw * s, v1 * s + dw * c, w1
+            x = x + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+            y = y + (h / 6.0) * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+            th = th + (h / 6.0) * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+            xv = xv + h * v + (0.5 * h * h) * a0
+            v, w = v1, w1
         robot[b, 0], robot[b, 1], robot[b, 2] = x, y, th
         robot[b, 3], robot[b, 4], robot[b, 5] = xv, v, w
         E[b, 0], E[b, 1] = E0, E1
