@@ -120,10 +120,16 @@ def test_the_registry_holds_v0_v1_and_v2_of_both_ids():
         "wmrf_env/Formation-v0",
         "wmrf_env/Formation-v1",
         "wmrf_env/Formation-v2",
+        "wmrf_env/FormationShort-v2",
         "wmrf_env/LeaderTracking-v0",
         "wmrf_env/LeaderTracking-v1",
         "wmrf_env/LeaderTracking-v2",
+        "wmrf_env/LeaderTrackingShort-v2",
     ]
+    for name in ("LeaderTracking", "Formation"):  # the short ids: v2 with 5 s episodes
+        short = gym.make(f"wmrf_env/{name}Short-v2")
+        assert short.unwrapped.config.episode_seconds == 5.0
+        assert short.unwrapped.config.observation_bounds == "tight"
 
 
 @pytest.mark.parametrize("env_id", [i for i in WMRF_IDS if i.endswith(("-v1", "-v2"))])

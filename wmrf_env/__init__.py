@@ -6,6 +6,8 @@ Importing the package registers the Gymnasium ids ``wmrf_env/LeaderTracking-v2``
 
 Versions: v2 is v1 with tight observation bounds and a ``reward_threshold`` (the reference
 controller's mean return over seeds 0-4, rounded down; ``benchmarks/returns.py``).
+``wmrf_env/LeaderTrackingShort-v2`` and ``wmrf_env/FormationShort-v2`` are the v2 ids with
+5 s episodes, for quick sanity runs.
 
 Time limits: every env truncates itself after ``episode_seconds / step_dt`` steps, decided by
 its configuration; the v1 and v2 ids register no step limit of their own
@@ -20,6 +22,9 @@ import gymnasium
 
 __version__ = "0.7.0"
 
+#: episode length of the ``...Short-v2`` ids (s)
+SHORT_EPISODE_SECONDS = 5.0
+
 _IDS = {
     "LeaderTracking": ("LeaderTrackingEnv", "make_leader_vec", "leader_tracking", 4000, -1.0),
     "Formation": ("FormationEnv", "make_formation_vec", "formation_env", 400, -2.0),
@@ -30,6 +35,13 @@ for _name, (_cls, _vec, _fn, _v0_steps, _threshold) in _IDS.items():
         entry_point=f"wmrf_env.envs.formation_env:{_fn}_v2",
         vector_entry_point=f"wmrf_env.vector:{_vec}_v2",
         reward_threshold=_threshold,
+    )
+    # 5 s episodes for quick sanity runs (a return to compare is in docs/environments.md)
+    gymnasium.register(
+        id=f"wmrf_env/{_name}Short-v2",
+        entry_point=f"wmrf_env.envs.formation_env:{_fn}_v2",
+        vector_entry_point=f"wmrf_env.vector:{_vec}_v2",
+        kwargs={"episode_seconds": SHORT_EPISODE_SECONDS},
     )
     gymnasium.register(
         id=f"wmrf_env/{_name}-v1",
