@@ -468,3 +468,21 @@ def test_the_engine_errors_kernel_is_the_geometry_of_formation_py(n):
     for a, b in ((e, e_ref), (X, X_ref), (fe, formation_error(X_ref, S[None]))):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-14)
     assert np.all(np.abs(fe[..., 1:]) <= np.pi)
+
+
+def test_envs_stepping_in_threads_give_their_serial_results():
+    """Four batched envs (own disturbances, packed and cached by the kernels' module-level
+    caches) stepped from four threads at once give exactly what each gives alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    kw = dict(preset="random", episode_seconds=3.0, leader_action="torque")
+
+    def run(seed):
+        return _rollout(kw, steps=60, seed=seed)
+
+    serial = [run(s) for s in range(4)]
+    with ThreadPoolExecutor(4) as pool:
+        threaded = list(pool.map(run, range(4)))
+    for a, b in zip(serial, threaded):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)

@@ -12,6 +12,7 @@ MPC -> ATSMC: ``v^d`` is ramped linearly over the period from ``v^d(k-1)`` to ``
 from __future__ import annotations
 
 import math
+import threading
 from collections import OrderedDict
 from collections.abc import Mapping
 from functools import lru_cache
@@ -210,18 +211,23 @@ def _paper_leaves(d: PaperDisturbance) -> tuple[Disturbance, ...]:
 #: its id stays its own). Disturbances are frozen: the structure a result describes cannot
 #: change, and the parameter arrays it refers to are read at each call.
 _COMPILED: OrderedDict[int, tuple[Disturbance, CompiledDisturbance | None]] = OrderedDict()
+#: entries kept by each cache of this module; one lock for both (envs may step in threads)
+_CACHE_MAX = 32
+_CACHE_LOCK = threading.Lock()
 
 
 def compile_disturbance(dist: Disturbance) -> CompiledDisturbance | None:
     """:func:`_compile_disturbance`, reused for the same disturbance object."""
-    hit = _COMPILED.get(id(dist))
-    if hit is not None and hit[0] is dist:
-        _COMPILED.move_to_end(id(dist))
-        return hit[1]
+    with _CACHE_LOCK:
+        hit = _COMPILED.get(id(dist))
+        if hit is not None and hit[0] is dist:
+            _COMPILED.move_to_end(id(dist))
+            return hit[1]
     out = _compile_disturbance(dist)
-    _COMPILED[id(dist)] = (dist, out)
-    while len(_COMPILED) > _PACKED_MAX:
-        _COMPILED.popitem(last=False)
+    with _CACHE_LOCK:
+        _COMPILED[id(dist)] = (dist, out)
+        while len(_COMPILED) > _CACHE_MAX:
+            _COMPILED.popitem(last=False)
     return out
 
 
@@ -312,24 +318,25 @@ def _signature(terms) -> list:
 #: holds its leaves (so their ids stay theirs) and their values when packed (a disturbance
 #: changed in place, e.g. by ``assign_rows`` at a reset, is packed again)
 _PACKED: OrderedDict[tuple, tuple] = OrderedDict()
-_PACKED_MAX = 32
 
 
 def _pack_terms_cached(terms, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_pack_terms`, reused while the leaves' values are unchanged."""
     key = (tuple(map(id, terms)), batch)
     sig = _signature(terms)
-    hit = _PACKED.get(key)
-    if hit is not None and hit[1] == sig:
-        _PACKED.move_to_end(key)
-        return hit[2]
+    with _CACHE_LOCK:
+        hit = _PACKED.get(key)
+        if hit is not None and hit[1] == sig:
+            _PACKED.move_to_end(key)
+            return hit[2]
     out = _pack_terms(terms, batch, math.prod(batch))
     for a in out:
         a.flags.writeable = False  # shared between calls: the kernels only read them
-    _PACKED[key] = (terms, sig, out)
-    _PACKED.move_to_end(key)
-    while len(_PACKED) > _PACKED_MAX:
-        _PACKED.popitem(last=False)
+    with _CACHE_LOCK:
+        _PACKED[key] = (terms, sig, out)
+        _PACKED.move_to_end(key)
+        while len(_PACKED) > _CACHE_MAX:
+            _PACKED.popitem(last=False)
     return out
 
 
