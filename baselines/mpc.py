@@ -1137,7 +1137,7 @@ class BatchedFollowerMPC(BatchedMPC):
         self._ylo_q = np.tile(self._y_lo, (batch, 1))
         self._yhi_q = np.tile(self._y_hi, (batch, 1))
         self._desired_k = np.ascontiguousarray(desired)
-        self._u_ref_k = np.zeros((self.n, 2)) if self.u_ref is None else self.u_ref.copy()
+        self._no_u_ref = np.zeros((self.n, 2))
 
     def __call__(
         self, formation, leader_vel, d: float, leader_ref_vel=None, active=None
@@ -1158,7 +1158,8 @@ class BatchedFollowerMPC(BatchedMPC):
             lo, hi = self._u_box
             follower_period_data(
                 np.ascontiguousarray(X.reshape(B * n, 3)), lv2,
-                np.ascontiguousarray(base, dtype=float), self._desired_k, self._u_ref_k,
+                np.ascontiguousarray(base, dtype=float), self._desired_k,
+                self._no_u_ref if self.u_ref is None else np.ascontiguousarray(self.u_ref),
                 self.u_ref is None, float(d), cfg.T, self._u_prev, lo, hi, u_q, *kb.period[:8],
             )  # fmt: skip
             period = kb.period._replace(y_lo=self._ylo_q, y_hi=self._yhi_q)
