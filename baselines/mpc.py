@@ -828,6 +828,9 @@ class BatchedMPC:
         sol = b.sol
         sol.x[:] = np.nan
         sol.status[:] = STATUS_UNSOLVED
+        sol.iterations[:] = 0  # as QPResult.empty: rows never solved record zeros
+        sol.solve_time[:] = 0.0
+        sol.wall_time[:] = 0.0
         b.solved[:] = False
         finite = b.finite
         if not finite[rows].all():  # never handed to a solver (as _solve): own status

@@ -486,3 +486,35 @@ def test_envs_stepping_in_threads_give_their_serial_results():
     for a, b in zip(serial, threaded):
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
+
+
+def test_a_qp_never_solved_records_zero_iterations_and_times(monkeypatch):
+    """A period after a solved one, with a NaN state: the QP is never handed to DAQP, so its
+    record has zero iterations and times on both paths (not the previous solve's)."""
+    from baselines.mpc import BatchedLeaderMPC
+
+    def run():
+        mpc = BatchedLeaderMPC(batch=1)
+        ref, vel = np.zeros((1, 3)), np.array([[2.0, 0.2]])
+        mpc(np.array([[0.3, -0.2, 0.1]]), ref, vel)
+        mpc(np.array([[np.nan, 0.0, 0.0]]), ref, vel)
+        d = mpc.diagnostics
+        return d.status, d.iterations, d.solve_time, d.wall_time
+
+    (sa, ia, ta, wa), (sb, ib, tb, wb) = _both(monkeypatch, run)
+    assert sa == sb == [1, -2]
+    assert ia[0] > 0 and ia[1] == ib[1] == 0
+    assert ta[1] == tb[1] == 0.0 and wa[1] == wb[1] == 0.0
+
+
+def test_the_torque_hold_with_one_shared_time_and_a_class_the_kernel_does_not_know(monkeypatch):
+    """``t`` a float (one time for the batch) and a time-only class evaluated by numpy: the
+    kernel path broadcasts the time to the robots as the loop does."""
+    from wmrf_env.robots.torque import hold_torque
+
+    st0 = initial_robot_state(np.array([[0.0, 0.0, 0.1], [1.0, -1.0, 0.3], [2.0, 0.5, -0.2]]))
+    u = np.array([[5.0, 1.0], [-3.0, 0.5], [8.0, -2.0]])
+    a, b = _both(monkeypatch, lambda: hold_torque(st0, u, 4.8, 0.1, 3, P, _Ramp()))
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    assert a[1].shape == (3, 2) and np.all(a[1] > 2.0)  # the ramp's mean over the substeps

@@ -211,8 +211,8 @@ class FormationEngine:
         """References, errors and formation states at the current time (computed once)."""
         if self._derived is None:
             rows = np.arange(self.B)
-            trs = self.trajectories  # one shared trajectory (count: a C loop, identity first)
-            if trs.count(trs[0]) == len(trs):
+            trs = self.trajectories  # one shared trajectory object (a C-level identity check)
+            if len(set(map(id, trs))) == 1:
                 both = self.trajectories[0](np.stack([self.t, self.t + self.cfg.lookahead]))
                 ref = ReferenceSample(*(x[0] for x in both))
                 ahead = ReferenceSample(*(x[1] for x in both))

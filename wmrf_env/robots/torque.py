@@ -69,7 +69,8 @@ def _compiled_hold(state, u, t, dt, substeps, plant, parts: CompiledDisturbance)
     def time_only() -> np.ndarray:  # called only for a time-only class (parts.time)
         assert parts.time is not None
         times = np.asarray(t, dtype=float)
-        tau = (np.arange(substeps) * h).reshape((substeps,) + (1,) * times.ndim)
+        times = np.broadcast_to(times, batch)  # a shared time: one per robot, as the loop's
+        tau = (np.arange(substeps) * h).reshape((substeps,) + (1,) * len(batch))
         return parts.time(
             times + tau, np.broadcast_to(state[..., VEL], (substeps,) + state[..., VEL].shape)
         )
