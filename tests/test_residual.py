@@ -580,7 +580,7 @@ def test_train_says_how_it_rounds_steps_prints_progress_and_defines_its_rates(
     saved = json.loads((tmp_path / "summary.json").read_text())
     for key in ("steps_per_s", "train_steps_per_s", "validation_time_s", "wall_time_s"):
         assert key in saved["definitions"] and saved[key] is not None
-    # the rates are what the definitions say, from the saved times (no speed asserted)
+    # each rate times its saved time gives back the 600 steps (an identity; no speed asserted)
     wall, val = saved["wall_time_s"], saved["validation_time_s"]
-    assert saved["steps_per_s"] == pytest.approx(600 / wall)
-    assert saved["train_steps_per_s"] == pytest.approx(600 / (wall - val))
+    assert saved["steps_per_s"] * wall == pytest.approx(saved["num_timesteps"])
+    assert saved["train_steps_per_s"] * (wall - val) == pytest.approx(saved["num_timesteps"])

@@ -103,7 +103,11 @@ def _disturbance(
 
 @_jit_inline
 def _rk4_plant(x, y, th, xv, v, w, u0, u1, F0, F1, P0, P1, pdb, h):
-    """One RK4 step of (2)+(22) with ``u``, ``F_bar`` held (``dynamics.step_robot``)."""
+    """One RK4 step of (2)+(22) with ``u``, ``F_bar`` held (``dynamics.step_robot``).
+
+    Used by the torque kernel. ``_leader_period`` keeps the same lines in its own body: with
+    this helper there (inlined or not) its inner step measured 20-35 % slower.
+    """
     a0 = (u0 - F0) / P0
     a1 = (u1 - F1) / P1
     vm = v + (0.5 * h) * a0
