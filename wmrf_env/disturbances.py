@@ -189,7 +189,34 @@ def assign_rows(dst: Disturbance, src: Disturbance, idx) -> None:
     for f in fields(dst):
         v = getattr(dst, f.name)
         if isinstance(v, np.ndarray):
-            v[idx] = getattr(src, f.name)
+            if v.flags.writeable:
+                v[idx] = getattr(src, f.name)
+            else:  # a frozen array (see freeze): a new frozen array with the rows assigned
+                new = v.copy()
+                new[idx] = getattr(src, f.name)
+                new.flags.writeable = False
+                object.__setattr__(dst, f.name, new)
+
+
+def freeze(dist: Disturbance) -> Disturbance:
+    """Make the parameter arrays of ``dist``'s parametric terms read-only; returns ``dist``.
+
+    The compiled inner loops then reuse their packed copy of the parameters without comparing
+    values at every call (a read-only array that owns its data cannot change unless made
+    writeable again). :func:`assign_rows` replaces a frozen array by a new frozen one. The
+    batch scale of a :class:`ScaledDisturbance` stays writeable (it is read at every call).
+    """
+    if isinstance(dist, SumDisturbance):
+        for t in dist.terms:
+            freeze(t)
+    elif isinstance(dist, ScaledDisturbance):
+        freeze(dist.inner)
+    elif is_dataclass(dist):
+        for f in fields(dist):
+            v = getattr(dist, f.name)
+            if isinstance(v, np.ndarray):
+                v.flags.writeable = False
+    return dist
 
 
 def split_disturbance(dist: Disturbance) -> tuple[Disturbance | None, Disturbance | None]:

@@ -15,6 +15,7 @@ robot models carry between steps (e.g. the ATSMC integrators of a velocity-track
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple, cast
 
 import numpy as np
@@ -32,6 +33,7 @@ from wmrf_env.disturbances import (
     PaperDisturbance,
     ScaledDisturbance,
     assign_rows,
+    freeze,
     sample_disturbance,
 )
 from wmrf_env.dynamics import POSE, initial_robot_state
@@ -171,13 +173,14 @@ class FormationEngine:
             if not on:
                 setattr(self, attr, NoDisturbance())
                 continue
-            new = sample_disturbance(rng, cfg.disturbance_ranges, (m,) + shape[1:])
+            new = freeze(sample_disturbance(rng, cfg.disturbance_ranges, (m,) + shape[1:]))
             cur = getattr(self, attr)
             if full or not isinstance(cur, ScaledDisturbance):
                 if not full:  # first partial reset: a full-shape template, then overwrite rows
                     template = np.random.default_rng(0)  # not the episode's stream
                     cur = ScaledDisturbance(
-                        sample_disturbance(template, cfg.disturbance_ranges, shape), np.ones(shape)
+                        freeze(sample_disturbance(template, cfg.disturbance_ranges, shape)),
+                        np.ones(shape),
                     )
                     assign_rows(cur.inner, new, idx)
                     setattr(self, attr, cur)
@@ -319,6 +322,11 @@ class FormationEngine:
         self._derived = None
 
     def finite_rows(self) -> np.ndarray:
+        """Which envs' states (robots and the models' carried state) are all finite: (B,)."""
+        arrays = (self.leader, self.followers, *self.leader_aux, *self.follower_aux)
+        # a finite sum has no inf or nan term (an overflow to inf takes the exact check)
+        if math.isfinite(sum(float(a.sum()) for a in arrays)):
+            return np.ones(self.B, dtype=bool)
         # an array: the stubs type all(axis) of any ndim as "bool | ndarray"
         ok = cast(
             np.ndarray, np.isfinite(self.leader).all(-1) & np.isfinite(self.followers).all((-1, -2))

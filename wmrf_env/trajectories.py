@@ -82,16 +82,14 @@ class Circle(Trajectory):
     def sample(self, t) -> ReferenceSample:
         t = np.asarray(t, dtype=float)
         ph = self.rate * t
-        x = self.cx + self.radius * np.sin(ph)
-        y = self.cy - self.radius * np.cos(ph)
-        ones = np.ones_like(t)
-        v = abs(self.radius * self.rate) * ones
-        th = ph if self.rate > 0 else ph + np.pi
-        return ReferenceSample(
-            np.stack([x, y, th], axis=-1),
-            np.stack([v, self.rate * ones], axis=-1),
-            np.zeros(t.shape + (2,)),
-        )
+        pose = np.empty(t.shape + (3,))
+        pose[..., 0] = self.cx + self.radius * np.sin(ph)
+        pose[..., 1] = self.cy - self.radius * np.cos(ph)
+        pose[..., 2] = ph if self.rate > 0 else ph + np.pi
+        vel = np.empty(t.shape + (2,))
+        vel[..., 0] = abs(self.radius * self.rate)
+        vel[..., 1] = self.rate
+        return ReferenceSample(pose, vel, np.zeros(t.shape + (2,)))
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
+import wmrf_env._compiled as _compiled
 from wmrf_env.comm import LeaderLink
 from wmrf_env.config import FormationConfig
 from wmrf_env.dynamics import POSE, VEL
 from wmrf_env.engine import FormationEngine
-from wmrf_env.formation import formation_to_pose
+from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation
 from wmrf_env.interface import (
     FOLLOWER_OBS,
     LEADER_OBS,
@@ -23,6 +24,7 @@ from wmrf_env.interface import (
     follower_observations,
     observation_bounds,
 )
+from wmrf_env.envs import _kernels as _envk
 
 __all__ = ["FOLLOWER_OBS", "LEADER_OBS", "OBS_LIMIT", "FormationTask", "check_action"]
 
@@ -71,6 +73,11 @@ class FormationTask:
             if cfg.leader_link.perfect or not self.n
             else LeaderLink(cfg.leader_link, self.engine.dt, batch, self.engine.leader.shape[1])
         )
+        lo, hi = cfg.rho_limits
+        self._outcome_pars = np.array(
+            [self.engine.dt, cfg.reward_theta_weight, cfg.reward_effort_weight,
+             cfg.max_tracking_error, lo, hi]
+        )  # fmt: skip
 
     # -- reset / step ----------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, idx=None) -> None:
@@ -87,10 +94,20 @@ class FormationTask:
 
         Returns ``(rewards (B, 1+n), terminated (B,), truncated (B,), reasons list[str])``.
         """
-        a = np.clip(actions, -1.0, 1.0)
-        self.clipped = np.any(a != actions, axis=-1)
-        lcmd = self.lscale.to_physical(a[:, 0])
-        fcmd = self.fscale.to_physical(a[:, 1:])
+        B, n = self.B, self.n
+        kernels = _compiled.ENABLED
+        actions = np.ascontiguousarray(actions, dtype=float)
+        if kernels:  # the numpy lines below, compiled (envs/_kernels.py)
+            a, clipped = np.empty((B, 1 + n, 2)), np.empty((B, 1 + n), dtype=bool)
+            lcmd, fcmd = np.empty((B, 2)), np.empty((B, n, 2))
+            ls, fs = self.lscale, self.fscale
+            _envk.actions_kernel(actions, ls.center, ls.half, fs.center, fs.half, a, clipped, lcmd, fcmd)  # fmt: skip
+            self.clipped = clipped
+        else:
+            a = np.clip(actions, -1.0, 1.0)
+            self.clipped = np.any(a != actions, axis=-1)
+            lcmd = self.lscale.to_physical(a[:, 0])
+            fcmd = self.fscale.to_physical(a[:, 1:])
         snap = self.engine.snapshot()
         self.engine.step(lcmd, fcmd)
         self.prev_action = a
@@ -104,16 +121,21 @@ class FormationTask:
                 self.link.send(self.engine.leader[ok], rows=ok)
         e = self.engine.leader_error()
         fe = self.engine.formation_error()
-        rho = self.engine.formation()[..., 0]
-        lo, hi = self.cfg.rho_limits
-        diverged = np.hypot(e[:, 0], e[:, 1]) > self.cfg.max_tracking_error
-        lost = np.any((rho < lo) | (rho > hi), axis=-1) if self.n else np.zeros(self.B, bool)
-        # the first that holds: non-finite state, leader diverged, formation lost
-        codes = np.where(~finite, 3, np.where(diverged, 1, np.where(lost, 2, 0)))
+        if kernels:
+            rewards, codes = np.empty((B, 1 + n)), np.empty(B, dtype=np.int64)
+            X = self.engine.formation()
+            _envk.outcome_kernel(e, fe, X, finite, a, self._outcome_pars, rewards, codes)
+        else:
+            rho = self.engine.formation()[..., 0]
+            lo, hi = self.cfg.rho_limits
+            diverged = np.hypot(e[:, 0], e[:, 1]) > self.cfg.max_tracking_error
+            lost = np.any((rho < lo) | (rho > hi), axis=-1) if n else np.zeros(B, bool)
+            # the first that holds: non-finite state, leader diverged, formation lost
+            codes = np.where(~finite, 3, np.where(diverged, 1, np.where(lost, 2, 0)))
+            rewards = self.rewards(e, fe, a)
         reasons = _REASONS[codes].tolist()
         terminated = codes != 0
         truncated = (self.steps >= self.max_steps) & ~terminated
-        rewards = self.rewards(e, fe, a)
         self.last_rewards = rewards
         return rewards, terminated, truncated, reasons
 
@@ -140,6 +162,22 @@ class FormationTask:
         eng, cfg = self.engine, self.cfg
         der = eng.derived()
         ref, ahead, e = der.ref, der.ahead, der.leader_error
+        if _compiled.ENABLED and not (cfg.obs_noise > 0.0 and rng is not None):
+            # the numpy lines below, compiled (envs/_kernels.py)
+            seen = self.seen_leader()
+            if self.link is None:
+                ferr = der.formation_error
+            else:
+                X = poses_to_formation(seen[:, None, POSE], eng.followers[..., POSE], eng.leader_d())
+                ferr = formation_error(X, eng.slots[None])
+            lo32 = np.empty((self.B, len(LEADER_OBS)), dtype=np.float32)
+            fo32 = np.empty((self.B, self.n, len(FOLLOWER_OBS)), dtype=np.float32)
+            (llo, lhi), (flo, fhi) = self._clip["leader"], self._clip["follower"]
+            _envk.observations_kernel(
+                eng.leader, e, ref.vel, ahead.vel, eng.t / cfg.episode_seconds, seen,
+                eng.followers, ferr, eng.slots, self.prev_action, llo, lhi, flo, fhi, lo32, fo32,
+            )  # fmt: skip
+            return lo32, fo32
         th = eng.leader[:, 2]
         c, s = np.cos(th), np.sin(th)
         lo = np.empty((self.B, len(LEADER_OBS)))
@@ -216,42 +254,46 @@ class FormationTask:
         only: ``termination_code`` (``TERMINATION_CODES``, 0 while running) and
         ``termination_reason`` (its name, ``""`` while running) included.
         """
-        eng = self.engine
-        e = eng.leader_error()
-        X = eng.formation()
-        fe = eng.formation_error()
-        st = eng.stats
-        age = self.link_age()
+        eng, st = self.engine, self.engine.stats
+        # one copy of each quantity per call; every info entry is a row of it (no entry
+        # aliases another, none aliases the env's own state)
+        e, Fh = eng.leader_error().copy(), eng.leader_estimate().copy()
+        lF, lu = st.leader_F.copy(), st.leader_u.copy()
+        lcmd = self.lscale.to_physical(self.prev_action[:, 0])
+        X, fe = eng.formation().copy(), eng.formation_error().copy()
+        fF, fu = st.follower_F.copy(), st.follower_u.copy()
+        fcmd = self.fscale.to_physical(self.prev_action[:, 1:])
+        t, age, clipped = eng.t.copy(), self.link_age().copy(), self.clipped.copy()
         out = []
         for b in range(self.B):
             reason = "" if reasons is None else reasons[b]
-            end = {
-                "termination_code": np.int64(TERMINATION_CODES[reason]),
-                "termination_reason": np.str_(reason),
-            }
+            code, name = np.int64(TERMINATION_CODES[reason]), np.str_(reason)
+            tb = t[b]
             d = {
                 "leader_0": {
-                    "t": np.float64(eng.t[b]),
-                    "tracking_error": e[b].copy(),
-                    "disturbance": st.leader_F[b].copy(),
-                    "applied_input": st.leader_u[b].copy(),
-                    "command": self.lscale.to_physical(self.prev_action[b, 0]),
-                    "F_hat": eng.leader_estimate()[b].copy(),
-                    "action_clipped": np.bool_(self.clipped[b, 0]),
-                    **end,
+                    "t": tb,
+                    "tracking_error": e[b],
+                    "disturbance": lF[b],
+                    "applied_input": lu[b],
+                    "command": lcmd[b],
+                    "F_hat": Fh[b],
+                    "action_clipped": clipped[b, 0],
+                    "termination_code": code,
+                    "termination_reason": name,
                 }
             }
             for i in range(self.n):
                 d[f"follower_{i}"] = {
-                    "t": np.float64(eng.t[b]),
-                    "formation": X[b, i].copy(),
-                    "formation_error": fe[b, i].copy(),
-                    "disturbance": st.follower_F[b, i].copy(),
-                    "applied_input": st.follower_u[b, i].copy(),
-                    "command": self.fscale.to_physical(self.prev_action[b, 1 + i]),
-                    "action_clipped": np.bool_(self.clipped[b, 1 + i]),
-                    "leader_age": np.float64(age[b]),
-                    **end,
+                    "t": tb,
+                    "formation": X[b, i],
+                    "formation_error": fe[b, i],
+                    "disturbance": fF[b, i],
+                    "applied_input": fu[b, i],
+                    "command": fcmd[b, i],
+                    "action_clipped": clipped[b, 1 + i],
+                    "leader_age": age[b],
+                    "termination_code": code,
+                    "termination_reason": name,
                 }
             out.append(d)
         return out

@@ -304,36 +304,56 @@ def _term_arrays(t: Disturbance) -> tuple[Any, ...]:
     return (t.amp, t.center, t.width)
 
 
-def _signature(terms) -> list:
-    """The leaves' parameter values as bytes (with shapes and types): equal iff unchanged."""
-    sig = []
-    for t in terms:
-        for a in _term_arrays(t):
-            a = np.asarray(a)
-            sig.append((a.shape, a.dtype.str, a.tobytes()))
-    return sig
+def _leaf_arrays(terms) -> list:
+    """The leaves' parameter arrays, in :func:`_pack_terms`' order."""
+    return [a for t in terms for a in _term_arrays(t)]
+
+
+def _values(a) -> tuple:
+    """An array's values as bytes, with its shape and type: equal iff unchanged."""
+    a = np.asarray(a)
+    return (a.shape, a.dtype.str, a.tobytes())
+
+
+def _unchanged(arrays: list, held: tuple, values: tuple) -> bool:
+    """Whether ``arrays`` hold the ``values`` they were packed from (``held``: those arrays).
+
+    A read-only array that owns its data and is the one packed is unchanged (it cannot be
+    written without making it writeable first; the engine's sampled disturbances are such
+    arrays, see :func:`wmrf_env.disturbances.freeze`); any other is compared by value.
+    """
+    for a, ref, val in zip(arrays, held, values):
+        if a is ref and isinstance(a, np.ndarray) and a.flags.owndata and not a.flags.writeable:
+            continue
+        if _values(a) != val:
+            return False
+    return True
 
 
 #: packed leaves of the disturbances in use, by the leaves' ids and the batch shape; an entry
-#: holds its leaves (so their ids stay theirs) and their values when packed (a disturbance
-#: changed in place, e.g. by ``assign_rows`` at a reset, is packed again)
+#: holds its leaves (so their ids stay theirs), their arrays and the arrays' values when
+#: packed (a disturbance changed in place, by hand or by ``assign_rows`` at a reset, is
+#: packed again)
 _PACKED: OrderedDict[tuple, tuple] = OrderedDict()
 
 
 def _pack_terms_cached(terms, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_pack_terms`, reused while the leaves' values are unchanged."""
     key = (tuple(map(id, terms)), batch)
-    sig = _signature(terms)
+    arrays = _leaf_arrays(terms)
     with _CACHE_LOCK:
         hit = _PACKED.get(key)
-        if hit is not None and hit[1] == sig:
-            _PACKED.move_to_end(key)
-            return hit[2]
+    if hit is not None and _unchanged(arrays, hit[1], hit[2]):
+        with _CACHE_LOCK:
+            if key in _PACKED:
+                _PACKED.move_to_end(key)
+        return hit[3]
+    values = tuple(map(_values, arrays))
     out = _pack_terms(terms, batch, math.prod(batch))
     for a in out:
         a.flags.writeable = False  # shared between calls: the kernels only read them
     with _CACHE_LOCK:
-        _PACKED[key] = (terms, sig, out)
+        _PACKED[key] = (terms, tuple(arrays), values, out)
         _PACKED.move_to_end(key)
         while len(_PACKED) > _CACHE_MAX:
             _PACKED.popitem(last=False)
