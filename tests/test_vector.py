@@ -247,3 +247,63 @@ def test_a_vector_env_gives_sb3_its_own_vecenv_with_the_same_settings():
     PPO("MlpPolicy", venv, n_steps=8, batch_size=24, seed=0)  # SB3 accepts it
     with pytest.raises(TypeError, match="as_sb3 needs a FormationVectorEnv"):
         as_sb3(venv)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(
+            preset="realistic",
+            trajectory="random_smooth",
+            param_randomization=0.3,
+            leader_link={"delay": (0.0, 0.3), "jitter": 0.05, "dropout": (0.0, 0.2)},
+            disturbance_ranges={"coulomb": (1.0, 3.0), "viscous": (0.5, 2.0)},
+        ),
+        dict(preset="random", initial="random", disturbed="all", **TORQUE),
+    ],
+    ids=["realistic_link", "torque_all_disturbed"],
+)
+def test_a_batched_reset_of_some_rows_is_their_resets_one_by_one(kw):
+    """``reset_rows`` (what the vector env's autoreset calls) draws each row's episode from
+    its own Generator exactly as resetting the rows one at a time does (oracle: one
+    ``reset`` per row), for rows 1 and 3 of 5 after a first reset of all."""
+    from wmrf_env.config import make_config
+    from wmrf_env.envs.core import FormationTask
+
+    cfg = make_config(kw.pop("preset"), **kw)
+    tasks = [FormationTask(cfg, 5), FormationTask(cfg, 5)]
+    for task in tasks:
+        task.reset_rows([np.random.default_rng(s) for s in range(5)], np.arange(5))
+        task.step(np.random.default_rng(9).uniform(-1, 1, (5, 1 + task.n, 2)))
+    rows = np.array([1, 3])
+    gens = [[np.random.default_rng(100 + r) for r in rows] for _ in tasks]
+    tasks[0].reset_rows(gens[0], rows)
+    for g, r in zip(gens[1], rows):
+        tasks[1].reset(g, np.array([r]))
+    a, b = (t.engine for t in tasks)
+    for name in ("t", "k", "leader", "followers"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    for x, y in zip(a.leader_aux + a.follower_aux, b.leader_aux + b.follower_aux):
+        np.testing.assert_array_equal(x, y)
+    for p, q in ((a.leader_plant, b.leader_plant), (a.follower_plant, b.follower_plant)):
+        for x, y in zip(p, q) if isinstance(p, tuple) else [(p, q)]:
+            np.testing.assert_array_equal(x, y)
+    t = np.linspace(0.0, 3.0, 7)
+    dists = ((a.leader_dist, b.leader_dist, (5,)), (a.follower_dist, b.follower_dist, (5, a.n)))
+    for da, db, shape in dists:
+        for tk in t:
+            vel = np.full(shape + (2,), 0.7)
+            np.testing.assert_array_equal(da(tk, vel), db(tk, vel))
+    for ta, tb in zip(a.trajectories, b.trajectories):
+        np.testing.assert_array_equal(ta(t).pose, tb(t).pose)
+    if tasks[0].link is not None:
+        la, lb = tasks[0].link, tasks[1].link
+        for name in ("delay", "jitter", "dropout", "held", "buf", "arrive"):
+            np.testing.assert_array_equal(getattr(la, name), getattr(lb, name), err_msg=name)
+    # the next steps agree too (the links' own Generators included)
+    act = np.random.default_rng(5).uniform(-1, 1, (5, 1 + a.n, 2))
+    for _ in range(3):
+        ra, rb = tasks[0].step(act), tasks[1].step(act)
+        np.testing.assert_array_equal(ra[0], rb[0])
+        for x, y in zip(tasks[0].observations(None), tasks[1].observations(None)):
+            np.testing.assert_array_equal(x, y)

@@ -62,6 +62,35 @@ class StepStats(NamedTuple):
     follower_F: np.ndarray  # (B, n, 2)
 
 
+class RowGenerators:
+    """One Generator per env of a batched reset, drawn from as by one reset per env.
+
+    A draw of shape ``(m, ...)`` takes row ``k`` from ``rows[k]`` as a draw of shape
+    ``(1, ...)``: the same numbers, in the same order, as resetting the m envs one at a time
+    with their own Generators (what a vector env's autoreset does), with the array work
+    done once.
+    """
+
+    def __init__(self, rows: list[np.random.Generator]) -> None:
+        self.rows = list(rows)
+
+    def _draw(self, name: str, args: tuple, size) -> np.ndarray:
+        size = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        if not size or size[0] != len(self.rows):
+            raise ValueError(f"a draw of size {size} needs a leading axis of {len(self.rows)}")
+        one = (1,) + size[1:]
+        return np.concatenate([getattr(g, name)(*args, one) for g in self.rows])
+
+    def uniform(self, low=0.0, high=1.0, size=None) -> np.ndarray:
+        return self._draw("uniform", (low, high), size)
+
+    def integers(self, low, high=None, size=None) -> np.ndarray:
+        return self._draw("integers", (low, high), size)
+
+    def normal(self, loc=0.0, scale=1.0, size=None) -> np.ndarray:
+        return self._draw("normal", (loc, scale), size)
+
+
 class FormationEngine:
     def __init__(self, config: FormationConfig, batch: int = 1) -> None:
         self.cfg = cfg = config
@@ -91,14 +120,23 @@ class FormationEngine:
         self._derived: Derived | None = None
 
     # -- episode draws ---------------------------------------------------------------------
-    def reset(self, rng: np.random.Generator, idx: np.ndarray | None = None) -> None:
-        """Start new episodes for the envs in ``idx`` (all by default), drawing from ``rng``."""
+    def reset(
+        self, rng: np.random.Generator | RowGenerators, idx: np.ndarray | None = None
+    ) -> None:
+        """Start new episodes for the envs in ``idx`` (all by default), drawing from ``rng``.
+
+        ``rng`` is one Generator for all of them, or :class:`RowGenerators` (one per env of
+        ``idx``: each env's draws are then those of a reset of that env alone).
+        """
         cfg, n = self.cfg, self.n
         idx = np.arange(self.B) if idx is None else np.asarray(idx)
         m = len(idx)
+        if isinstance(rng, RowGenerators) and len(rng.rows) != m:
+            raise ValueError(f"RowGenerators has {len(rng.rows)} Generators for {m} envs")
         if cfg.trajectory == "random_smooth":
-            for i in idx:
-                self.trajectories[i] = make_trajectory("random_smooth", rng)
+            gens = rng.rows if isinstance(rng, RowGenerators) else [rng] * m
+            for i, g in zip(idx, gens):
+                self.trajectories[i] = make_trajectory("random_smooth", g)
         ref0 = self._reference_rows(np.zeros(m), idx)
         # Leader initial pose: the paper's initial error, or a random offset.
         if cfg.initial == "paper":

@@ -142,8 +142,9 @@ class FormationVectorEnv(VectorEnv):
         return info
 
     def _reset_rows(self, rows: np.ndarray) -> None:
-        for i in rows:
-            self.task.reset(self._rngs[i], np.array([i]))
+        rows = np.asarray(rows)
+        if len(rows):  # each row from its own Generator, as a reset of that row alone
+            self.task.reset_rows([self._rngs[i] for i in rows], rows)
 
     # -- API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):

@@ -12,7 +12,8 @@ import wmrf_env._compiled as _compiled
 from wmrf_env.comm import LeaderLink
 from wmrf_env.config import FormationConfig
 from wmrf_env.dynamics import POSE, VEL
-from wmrf_env.engine import FormationEngine
+from wmrf_env.engine import FormationEngine, RowGenerators
+from wmrf_env.envs import _kernels as _envk
 from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation
 from wmrf_env.interface import (
     FOLLOWER_OBS,
@@ -24,7 +25,6 @@ from wmrf_env.interface import (
     follower_observations,
     observation_bounds,
 )
-from wmrf_env.envs import _kernels as _envk
 
 __all__ = ["FOLLOWER_OBS", "LEADER_OBS", "OBS_LIMIT", "FormationTask", "check_action"]
 
@@ -89,6 +89,26 @@ class FormationTask:
         self.steps[sel] = 0
         self.clipped[sel] = False
 
+    def reset_rows(self, rngs: list[np.random.Generator], rows) -> None:
+        """``reset(rngs[k], [rows[k]])`` for every k, batched.
+
+        Each env draws from its own Generator the numbers a reset of it alone draws (see
+        :class:`~wmrf_env.engine.RowGenerators`); the array work is done once.
+        """
+        rows = np.asarray(rows)
+        if len(rows) != len(rngs):
+            raise ValueError(f"reset_rows needs one Generator per row: {len(rngs)} for {len(rows)}")
+        if len(rows) == 1:
+            self.reset(rngs[0], rows)
+            return
+        self.engine.reset(RowGenerators(rngs), rows)
+        if self.link is not None:
+            for g, r in zip(rngs, rows):
+                self.link.reset(g, [r], self.engine.leader[[r]])
+        self.prev_action[rows] = 0.0
+        self.steps[rows] = 0
+        self.clipped[rows] = False
+
     def step(self, actions: np.ndarray):
         """Step with the normalised ``actions`` (B, 1+n, 2).
 
@@ -101,7 +121,9 @@ class FormationTask:
             a, clipped = np.empty((B, 1 + n, 2)), np.empty((B, 1 + n), dtype=bool)
             lcmd, fcmd = np.empty((B, 2)), np.empty((B, n, 2))
             ls, fs = self.lscale, self.fscale
-            _envk.actions_kernel(actions, ls.center, ls.half, fs.center, fs.half, a, clipped, lcmd, fcmd)  # fmt: skip
+            _envk.actions_kernel(
+                actions, ls.center, ls.half, fs.center, fs.half, a, clipped, lcmd, fcmd
+            )
             self.clipped = clipped
         else:
             a = np.clip(actions, -1.0, 1.0)
@@ -168,7 +190,9 @@ class FormationTask:
             if self.link is None:
                 ferr = der.formation_error
             else:
-                X = poses_to_formation(seen[:, None, POSE], eng.followers[..., POSE], eng.leader_d())
+                X = poses_to_formation(
+                    seen[:, None, POSE], eng.followers[..., POSE], eng.leader_d()
+                )
                 ferr = formation_error(X, eng.slots[None])
             lo32 = np.empty((self.B, len(LEADER_OBS)), dtype=np.float32)
             fo32 = np.empty((self.B, self.n, len(FOLLOWER_OBS)), dtype=np.float32)
