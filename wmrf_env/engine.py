@@ -173,7 +173,7 @@ class FormationEngine:
         self._draw_disturbances(rng, idx)
         self._derived = None
 
-    def _draw_plants(self, rng: np.random.Generator, idx) -> None:
+    def _draw_plants(self, rng: np.random.Generator | RowGenerators, idx) -> None:
         f = self.cfg.param_randomization
         if f == 0.0:
             return
@@ -195,7 +195,7 @@ class FormationEngine:
             plant.inertia_diag[idx] = np.stack([mass, (J - mass * d**2) / p.R], -1)
             plant.d[idx] = d
 
-    def _draw_disturbances(self, rng: np.random.Generator, idx) -> None:
+    def _draw_disturbances(self, rng: np.random.Generator | RowGenerators, idx) -> None:
         cfg, B, n, m = self.cfg, self.B, self.n, len(idx)
         if cfg.disturbance == "none":
             self.leader_dist = self.follower_dist = NoDisturbance()
@@ -211,7 +211,8 @@ class FormationEngine:
             if not on:
                 setattr(self, attr, NoDisturbance())
                 continue
-            new = freeze(sample_disturbance(rng, cfg.disturbance_ranges, (m,) + shape[1:]))
+            draws = cast(np.random.Generator, rng)  # RowGenerators has the methods it calls
+            new = freeze(sample_disturbance(draws, cfg.disturbance_ranges, (m,) + shape[1:]))
             cur = getattr(self, attr)
             if full or not isinstance(cur, ScaledDisturbance):
                 if not full:  # first partial reset: a full-shape template, then overwrite rows
@@ -254,19 +255,21 @@ class FormationEngine:
             rows = np.arange(self.B)
             trs = self.trajectories  # one shared trajectory object (a C-level identity check)
             if len(set(map(id, trs))) == 1:
-                both = self.trajectories[0](np.stack([self.t, self.t + self.cfg.lookahead]))
-                ref = ReferenceSample(*(x[0] for x in both))
-                ahead = ReferenceSample(*(x[1] for x in both))
+                both = self.trajectories[0](np.array((self.t, self.t + self.cfg.lookahead)))
+                pose, vel, acc = both
+                ref = ReferenceSample(pose[0], vel[0], acc[0])
+                ahead = ReferenceSample(pose[1], vel[1], acc[1])
             else:
                 ref = self._reference_rows(self.t, rows)
                 ahead = self._reference_rows(self.t + self.cfg.lookahead, rows)
             if _compiled.ENABLED:  # the same equations, compiled (tests/test_kernels.py)
                 e, X = np.empty((self.B, 3)), np.empty((self.B, self.n, 3))
                 fe = np.empty((self.B, self.n, 3))
-                d = np.asarray(self.leader_d(), dtype=float).reshape(-1)
+                p = self.leader_plant
+                d = np.full(self.B, p.d) if isinstance(p, RobotParams) else p.d
                 _kernels.errors_kernel(
-                    self.leader, self.followers, np.ascontiguousarray(ref.pose, dtype=float),
-                    self.slots, np.ascontiguousarray(np.broadcast_to(d, self.B)), e, X, fe,
+                    self.leader, self.followers, np.asarray(ref.pose, dtype=float),
+                    self.slots, d, e, X, fe,
                 )  # fmt: skip
             else:
                 e = self.leader[:, POSE] - ref.pose
@@ -323,7 +326,7 @@ class FormationEngine:
         lstep = self.leader_model.step(self.leader, self.leader_aux, lcmd, lctx)
         self.leader, self.leader_aux = lstep.robot, lstep.aux
         if self.n:
-            t = np.broadcast_to(self.t[:, None], self.followers.shape[:2])
+            t = np.repeat(self.t[:, None], self.n, axis=1)  # (B, n): each follower's time
             fctx = StepContext(t, dt, self.follower_plant, self.follower_dist)
             fcmd = np.asarray(follower_cmd, float)
             fstep = self.follower_model.step(self.followers, self.follower_aux, fcmd, fctx)

@@ -197,6 +197,24 @@ class _GlobalState:
         return self.task.link_age()
 
 
+_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def _stack_actions(agents: list[str], actions: Mapping) -> np.ndarray:
+    """The agents' actions as one (1, len(agents), 2) float64 array, each checked.
+
+    Float arrays of shape (2,) are stacked and checked at once; anything else, or a
+    non-finite value, goes through :func:`check_action` agent by agent (its errors name the
+    agent).
+    """
+    acts = [actions[a] for a in agents]
+    if all(type(x) is np.ndarray and x.shape == (2,) and x.dtype in _FLOATS for x in acts):
+        arr = np.array(acts, dtype=np.float64)
+        if np.isfinite(arr).all():
+            return arr[None]
+    return np.stack([check_action(a, x, (2,)) for a, x in zip(agents, acts)])[None]
+
+
 class FormationParallelEnv(_GlobalState, ParallelEnv):
     """Leader-follower formation of nonholonomic wheeled robots (PettingZoo Parallel API).
 
@@ -382,7 +400,7 @@ class FormationParallelEnv(_GlobalState, ParallelEnv):
                 f"actions must be given for exactly {self.agents}; "
                 f"missing {missing}, unknown {extra}"
             )
-        arr = np.stack([check_action(a, actions[a], (2,)) for a in self.agents])[None]
+        arr = _stack_actions(self.agents, actions)
         r, term, trunc, reasons = self.task.step(arr)
         self._renderer.record()
         obs = self._obs()

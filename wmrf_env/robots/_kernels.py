@@ -358,6 +358,19 @@ def kinematic_kernel(pose, vel, dt, d, substeps):
 
 
 @_jit
+def kinematic_robot_kernel(robot, cmd, dt, d, substeps):
+    """The kinematic robot's step in place: ``robot`` (M, 6), ``cmd`` (M, 2), ``d`` (M,).
+
+    The pose by :func:`kinematic_kernel`, ``x_v += dt v`` and the velocities set to ``cmd``
+    (``KinematicRobot.step``).
+    """
+    kinematic_kernel(robot[:, 0:3], cmd, dt, d, substeps)
+    for m in range(robot.shape[0]):
+        robot[m, 3] = robot[m, 3] + dt * cmd[m, 0]
+        robot[m, 4], robot[m, 5] = cmd[m, 0], cmd[m, 1]
+
+
+@_jit
 def leader_period_kernel(state, inp, gains, fpars, ipars, F_time, leaves, tp, logbuf, logidx):
     """:func:`_leader_period` on packed arrays: numba's call overhead is per argument.
 

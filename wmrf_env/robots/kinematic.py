@@ -72,6 +72,23 @@ class KinematicRobot(RobotModel):
         if ctx.torque_offset is not None:
             raise ValueError("a kinematic robot has no torque input for a torque offset")
         dt = ctx.dt
+        d, shape = ctx.plant.d, robot.shape[:-1]
+        if (
+            _compiled.ENABLED
+            and command.shape == shape + (2,)
+            and (type(d) is float or np.shape(d) == shape)
+        ):  # the lines below in one kernel call
+            new = np.array(robot, dtype=float, order="C")
+            M = math.prod(shape)
+            _kernels.kinematic_robot_kernel(
+                new.reshape(M, 6),
+                np.ascontiguousarray(command, dtype=float).reshape(M, 2),
+                float(dt),
+                np.full(M, d) if type(d) is float else np.ascontiguousarray(d, float).reshape(M),
+                int(self.settings.kinematic_substeps),
+            )
+            z = np.zeros(shape + (2,))
+            return RobotStep(new, aux, z, z)
         new = robot.copy()
         new[..., POSE] = kinematic_substeps(
             robot[..., POSE],

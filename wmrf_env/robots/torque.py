@@ -100,9 +100,9 @@ class TorqueRobot(RobotModel):
     def step(
         self, robot: np.ndarray, aux: tuple, command: np.ndarray, ctx: StepContext
     ) -> RobotStep:
-        um = self.settings.u_max
+        um = np.asarray(self.settings.u_max, dtype=float)
         u = command if ctx.torque_offset is None else command + ctx.torque_offset
-        u = np.clip(u, -np.array(um), um)
+        u = np.clip(u, -um, um)
         substeps = self.settings.physics_substeps
         new, F = hold_torque(robot, u, ctx.t, ctx.dt, substeps, ctx.plant, ctx.disturbance)
         return RobotStep(new, aux, u, F)

@@ -39,6 +39,7 @@ from wmrf_env.robots import _kernels
 from wmrf_env.robots.atsmc import ATSMC, ATSMCState
 
 
+@lru_cache(maxsize=64)
 def inner_steps(T: float, dt: float) -> int:
     """Number of inner steps per period; ``T / dt`` must be an integer."""
     n = int(round(T / dt))
@@ -294,14 +295,20 @@ def _pack_terms(terms, batch: tuple[int, ...], B: int) -> tuple[np.ndarray, np.n
     return np.array(leaves, dtype=np.int64), np.array(tp, dtype=float, order="C")
 
 
+#: the parameter fields of each kind of kernel leaf, in :func:`_pack_terms`' order
+_LEAF_FIELDS = {
+    ConstantDisturbance: ("value",),
+    SinusoidDisturbance: ("amp", "freq", "phase"),
+    GaussianBumps: ("amp", "center", "width"),
+}
+
+
 def _term_arrays(t: Disturbance) -> tuple[Any, ...]:
     """The parameter arrays of a kernel leaf, in :func:`_pack_terms`' order."""
-    if isinstance(t, ConstantDisturbance):
-        return (t.value,)
-    if isinstance(t, SinusoidDisturbance):
-        return (t.amp, t.freq, t.phase)
-    assert isinstance(t, GaussianBumps)  # the third kind of leaf (see _leaves)
-    return (t.amp, t.center, t.width)
+    names = _LEAF_FIELDS.get(type(t))
+    if names is None:  # a subclass of a leaf
+        names = next(v for k, v in _LEAF_FIELDS.items() if isinstance(t, k))
+    return tuple(getattr(t, n) for n in names)
 
 
 def _leaf_arrays(terms) -> list:
@@ -373,6 +380,9 @@ def _packed_fixed(dist: Disturbance, batch: tuple[int, ...]) -> tuple[np.ndarray
 
 def fill_columns(inp: np.ndarray, batch: tuple[int, ...], a, lo: int, w: int) -> None:
     """Columns ``lo:lo + w`` of a kernel's packed ``inp`` (B, k): ``a`` per robot or shared."""
+    if type(a) is float:  # one value for every robot
+        inp[:, lo : lo + w] = a
+        return
     a = np.asarray(a, dtype=float)
     try:
         if w == 1:

@@ -83,7 +83,7 @@ class VelocityTrackedRobot(RobotModel):
         log_shape = (n_in,) + batch + (2,)
         u_log, F_log = np.empty(log_shape), np.empty(log_shape)
         log: dict[str, LogSink] = {"u": u_log, "F_bar": F_log}
-        log.update({k: _NullRows() for k in ("u_raw", "s", "F_hat", "vel", "vd")})
+        log.update(_DROPPED)
         loop = LeaderLoopState(robot, ATSMCState(aux.E, aux.F_hat), aux.z_d, aux.vd_prev)
         out = leader_period(
             loop,
@@ -98,7 +98,9 @@ class VelocityTrackedRobot(RobotModel):
             log=log,
         )
         new_aux = TrackerState(out.ctrl.E, out.ctrl.F_hat, out.z_d, out.vd_prev)
-        return RobotStep(out.robot, new_aux, u_log.mean(0), F_log.mean(0))
+        # the means over the inner steps (np.mean's sum, then its division)
+        u_mean, F_mean = np.add.reduce(u_log) / n_in, np.add.reduce(F_log) / n_in
+        return RobotStep(out.robot, new_aux, u_mean, F_mean)
 
 
 class _NullRows:
@@ -108,3 +110,7 @@ class _NullRows:
 
     def __setitem__(self, key, value) -> None:
         pass
+
+
+#: the inner-loop records a step does not keep
+_DROPPED: dict[str, LogSink] = {k: _NullRows() for k in ("u_raw", "s", "F_hat", "vel", "vd")}
