@@ -36,9 +36,14 @@ SUPPRESSION_SEARCH = 8.0  # s after the bump centre
 
 
 def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
-    k = np.ones(n) / n
-    pad = np.pad(x, (n // 2, n - 1 - n // 2), mode="edge")
-    return np.convolve(pad, k, mode="valid")
+    """The centred moving average of ``n`` samples, the ends padded with the end values.
+
+    Window sums as differences of one running sum: O(len(x)) rather than the O(n len(x))
+    of a convolution (the same averages to ~1e-13 N).
+    """
+    pad = np.pad(np.asarray(x, dtype=float), (n // 2, n - 1 - n // 2), mode="edge")
+    run = np.concatenate(([0.0], np.cumsum(pad)))
+    return (run[n:] - run[:-n]) / n
 
 
 def measure(res: SimResult) -> dict[str, Any]:

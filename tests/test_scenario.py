@@ -246,3 +246,17 @@ def test_the_leader_error_figure_zooms_on_the_paper_bumps(tmp_path):
     a = mpimg.imread(fig_leader_errors(res, "with bumps", tmp_path / "a.png"))
     b = mpimg.imread(fig_leader_errors(plain, "without", tmp_path / "b.png"))
     assert a.shape == b.shape  # the same layout: one row of zoom panels either way
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 100])
+def test_the_moving_average_is_the_edge_padded_convolution(n):
+    """``paper._moving_average`` (a running sum) against the centred convolution with a box
+    of ``n`` samples over the edge-padded signal (oracle: ``np.convolve``)."""
+    from baselines.paper import _moving_average
+
+    x = np.random.default_rng(n).normal(0.0, 10.0, 4001)
+    pad = np.pad(x, (n // 2, n - 1 - n // 2), mode="edge")
+    expected = np.convolve(pad, np.ones(n) / n, mode="valid")
+    got = _moving_average(x, n)
+    assert got.shape == x.shape
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
