@@ -119,6 +119,15 @@ class FormationEngine:
         )
         self._derived: Derived | None = None
 
+    def _shared_d(self, d: float) -> np.ndarray:
+        """``np.full(B, d)``, made once per value (read-only: the kernels only read it)."""
+        cached = self.__dict__.get("_d_rows")
+        if cached is None or cached[0] != d:
+            rows = np.full(self.B, d)
+            rows.flags.writeable = False
+            cached = self._d_rows = (d, rows)
+        return cached[1]
+
     # -- episode draws ---------------------------------------------------------------------
     def reset(
         self, rng: np.random.Generator | RowGenerators, idx: np.ndarray | None = None
@@ -266,7 +275,7 @@ class FormationEngine:
                 e, X = np.empty((self.B, 3)), np.empty((self.B, self.n, 3))
                 fe = np.empty((self.B, self.n, 3))
                 p = self.leader_plant
-                d = np.full(self.B, p.d) if isinstance(p, RobotParams) else p.d
+                d = self._shared_d(p.d) if isinstance(p, RobotParams) else p.d
                 _kernels.errors_kernel(
                     self.leader, self.followers, np.asarray(ref.pose, dtype=float),
                     self.slots, d, e, X, fe,

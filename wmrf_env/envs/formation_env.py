@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -210,7 +211,7 @@ def _stack_actions(agents: list[str], actions: Mapping) -> np.ndarray:
     acts = [actions[a] for a in agents]
     if all(type(x) is np.ndarray and x.shape == (2,) and x.dtype in _FLOATS for x in acts):
         arr = np.array(acts, dtype=np.float64)
-        if np.isfinite(arr).all():
+        if math.isfinite(arr.sum()):  # every value finite (else check_action names one)
             return arr[None]
     return np.stack([check_action(a, x, (2,)) for a, x in zip(agents, acts)])[None]
 

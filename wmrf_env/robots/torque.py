@@ -15,6 +15,7 @@ from wmrf_env.robots.velocity_loop import (
     CompiledDisturbance,
     compile_disturbance,
     fill_columns,
+    kernel_pars,
     packed_disturbance,
     scale_and_friction_columns,
 )
@@ -77,8 +78,10 @@ def _compiled_hold(state, u, t, dt, substeps, plant, parts: CompiledDisturbance)
 
     F_time, leaves, tp, mode = packed_disturbance(parts, batch, substeps, time_only)
     cv = parts.coulomb_viscous
-    fpars = np.array([h, 1.0 if cv is None else cv.v_eps])
-    ipars = np.array([substeps, mode, cv is not None, parts.scale is not None], dtype=np.int64)
+    fpars, ipars = kernel_pars(
+        (h, 1.0 if cv is None else cv.v_eps),
+        (substeps, mode, cv is not None, parts.scale is not None),
+    )
     F_mean = np.empty((B, 2))
     _kernels.torque_hold_kernel(st, inp, fpars, ipars, F_time, leaves, tp, F_mean)
     return st.reshape(batch + (6,)), F_mean.reshape(batch + (2,))
@@ -92,6 +95,15 @@ class TorqueRobot(RobotModel):
     inner_loop = False
     force_input = True
 
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(-u_max, u_max)`` as float arrays, made once per value of ``u_max``."""
+        um = self.settings.u_max
+        cached = self.__dict__.get("_limits_of")
+        if cached is None or cached[0] is not um:
+            hi = np.asarray(um, dtype=float)
+            cached = self._limits_of = (um, (-hi, hi))
+        return cached[1]
+
     @property
     def scale(self) -> ActionScale:
         um = np.asarray(self.settings.u_max)
@@ -100,9 +112,9 @@ class TorqueRobot(RobotModel):
     def step(
         self, robot: np.ndarray, aux: tuple, command: np.ndarray, ctx: StepContext
     ) -> RobotStep:
-        um = np.asarray(self.settings.u_max, dtype=float)
+        lo, hi = self._limits()
         u = command if ctx.torque_offset is None else command + ctx.torque_offset
-        u = np.clip(u, -um, um)
+        u = np.minimum(np.maximum(u, lo), hi)  # np.clip's values (NaN passes), fewer layers
         substeps = self.settings.physics_substeps
         new, F = hold_torque(robot, u, ctx.t, ctx.dt, substeps, ctx.plant, ctx.disturbance)
         return RobotStep(new, aux, u, F)

@@ -303,17 +303,15 @@ _LEAF_FIELDS = {
 }
 
 
-def _term_arrays(t: Disturbance) -> tuple[Any, ...]:
-    """The parameter arrays of a kernel leaf, in :func:`_pack_terms`' order."""
-    names = _LEAF_FIELDS.get(type(t))
-    if names is None:  # a subclass of a leaf
-        names = next(v for k, v in _LEAF_FIELDS.items() if isinstance(t, k))
-    return tuple(getattr(t, n) for n in names)
-
-
-def _leaf_arrays(terms) -> list:
-    """The leaves' parameter arrays, in :func:`_pack_terms`' order."""
-    return [a for t in terms for a in _term_arrays(t)]
+def _leaf_fields(terms: tuple[Disturbance, ...]) -> list[tuple[Disturbance, str]]:
+    """The leaves' parameter fields ``(leaf, name)``, in :func:`_pack_terms`' order."""
+    out: list[tuple[Disturbance, str]] = []
+    for t in terms:
+        names = _LEAF_FIELDS.get(type(t))
+        if names is None:  # a subclass of a leaf
+            names = next(v for k, v in _LEAF_FIELDS.items() if isinstance(t, k))
+        out.extend((t, n) for n in names)
+    return out
 
 
 def _values(a) -> tuple:
@@ -322,15 +320,22 @@ def _values(a) -> tuple:
     return (a.shape, a.dtype.str, a.tobytes())
 
 
-def _unchanged(arrays: list, held: tuple, values: tuple) -> bool:
-    """Whether ``arrays`` hold the ``values`` they were packed from (``held``: those arrays).
+def _frozen(a) -> bool:
+    """A read-only array that owns its data (see :func:`wmrf_env.disturbances.freeze`)."""
+    return isinstance(a, np.ndarray) and a.flags.owndata and not a.flags.writeable
 
-    A read-only array that owns its data and is the one packed is unchanged (it cannot be
-    written without making it writeable first; the engine's sampled disturbances are such
-    arrays, see :func:`wmrf_env.disturbances.freeze`); any other is compared by value.
+
+def _unchanged(fields: list, held: tuple, values: tuple) -> bool:
+    """Whether the ``fields`` still hold the ``values`` packed (``held``: the arrays then).
+
+    A field that holds the very array packed, read-only and owning its data, is unchanged
+    (it cannot be written without making it writeable first; the engine's sampled
+    disturbances are such arrays, see :func:`wmrf_env.disturbances.freeze`); any other is
+    compared by value.
     """
-    for a, ref, val in zip(arrays, held, values):
-        if a is ref and isinstance(a, np.ndarray) and a.flags.owndata and not a.flags.writeable:
+    for (leaf, name), ref, val in zip(fields, held, values):
+        a = getattr(leaf, name)
+        if a is ref and _frozen(a):
             continue
         if _values(a) != val:
             return False
@@ -338,29 +343,30 @@ def _unchanged(arrays: list, held: tuple, values: tuple) -> bool:
 
 
 #: packed leaves of the disturbances in use, by the leaves' ids and the batch shape; an entry
-#: holds its leaves (so their ids stay theirs), their arrays and the arrays' values when
-#: packed (a disturbance changed in place, by hand or by ``assign_rows`` at a reset, is
-#: packed again)
+#: holds its leaves (so their ids stay theirs), their fields, the arrays the fields held and
+#: their values when packed (a disturbance changed in place, by hand or by ``assign_rows`` at
+#: a reset, is packed again)
 _PACKED: OrderedDict[tuple, tuple] = OrderedDict()
 
 
 def _pack_terms_cached(terms, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_pack_terms`, reused while the leaves' values are unchanged."""
     key = (tuple(map(id, terms)), batch)
-    arrays = _leaf_arrays(terms)
     with _CACHE_LOCK:
         hit = _PACKED.get(key)
-    if hit is not None and _unchanged(arrays, hit[1], hit[2]):
+    if hit is not None and _unchanged(hit[1], hit[2], hit[3]):
         with _CACHE_LOCK:
             if key in _PACKED:
                 _PACKED.move_to_end(key)
-        return hit[3]
+        return hit[4]
+    fields = _leaf_fields(terms)
+    arrays = tuple(getattr(leaf, name) for leaf, name in fields)
     values = tuple(map(_values, arrays))
     out = _pack_terms(terms, batch, math.prod(batch))
     for a in out:
         a.flags.writeable = False  # shared between calls: the kernels only read them
     with _CACHE_LOCK:
-        _PACKED[key] = (terms, tuple(arrays), values, out)
+        _PACKED[key] = (terms, fields, arrays, values, out)
         _PACKED.move_to_end(key)
         while len(_PACKED) > _CACHE_MAX:
             _PACKED.popitem(last=False)
@@ -376,6 +382,17 @@ def _packed_fixed(dist: Disturbance, batch: tuple[int, ...]) -> tuple[np.ndarray
     for a in out:
         a.flags.writeable = False  # shared between calls: the kernel only reads them
     return out
+
+
+@lru_cache(maxsize=256)
+def kernel_pars(floats: tuple, ints: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """A kernel's scalar parameters as ``(float64, int64)`` arrays, made once per value.
+
+    Read-only: shared between calls (the kernels only read them).
+    """
+    f, i = np.array(floats, dtype=float), np.array(ints, dtype=np.int64)
+    f.flags.writeable = i.flags.writeable = False
+    return f, i
 
 
 def fill_columns(inp: np.ndarray, batch: tuple[int, ...], a, lo: int, w: int) -> None:
@@ -462,11 +479,10 @@ def _compiled_period(
     F_time, leaves, tp, mode = packed_disturbance(parts, batch, n, time_only)
     cv = parts.coulomb_viscous
     umax = (np.inf, np.inf) if atsmc.u_max is None else atsmc.u_max
-    fpars = np.array([cfg.dt, cfg.boundary_layer, 1.0 if cv is None else cv.v_eps, *umax])
-    ipars = np.array(
-        [n, cfg.adaptation, _kernels.AW_MODES[cfg.anti_windup], atsmc.u_max is not None,
-         torque_offset is not None, mode, cv is not None, parts.scale is not None],
-        dtype=np.int64,
+    fpars, ipars = kernel_pars(
+        (cfg.dt, cfg.boundary_layer, 1.0 if cv is None else cv.v_eps, *map(float, umax)),
+        (n, cfg.adaptation, _kernels.AW_MODES[cfg.anti_windup], atsmc.u_max is not None,
+         torque_offset is not None, mode, cv is not None, parts.scale is not None),
     )  # fmt: skip
     sinks: list[Any] = []  # arrays, or sinks with a shape
     idx = [-1] * len(_kernels.LOG_KEYS)
