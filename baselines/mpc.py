@@ -317,7 +317,8 @@ class MPCDiagnostics:
         self.fallback.extend(fallback)
         self.projections.extend(projections)
         self._status_total.update(status)
-        self._fallback_total.update(f for f in fallback if f)
+        if any(fallback):
+            self._fallback_total.update(f for f in fallback if f)
         self._n += len(status)
         self._proj += int(sum(projections))
         if len(self.status) > 2 * self.max_records:
@@ -833,7 +834,8 @@ class BatchedMPC:
         sol.wall_time[:] = 0.0
         b.solved[:] = False
         finite = b.finite
-        if not finite[rows].all():  # never handed to a solver (as _solve): own status
+        if not (finite.all() if all_rows else finite[rows].all()):  # never handed to a solver
+            # (as _solve): their own status
             sol.status[rows[~finite[rows]]] = STATUS_NON_FINITE
             rows_ok = rows[finite[rows]]
         else:
@@ -1038,6 +1040,15 @@ class BatchedLeaderMPC(BatchedMPC):
     def __init__(self, config: MPCConfig | None = None, batch: int = 1) -> None:
         super().__init__(config, batch)
 
+    def _d_rows(self, d) -> np.ndarray:
+        """``d`` as one float per QP (Q,); a number's row is made once per value."""
+        if type(d) is float or type(d) is int:
+            cached = self.__dict__.get("_d_cache")
+            if cached is None or cached[0] != d:
+                cached = self._d_cache = (d, np.full(self.Q, float(d)))
+            return cached[1]
+        return np.array(np.broadcast_to(d, self.Q), dtype=float)
+
     def __call__(
         self, pose, ref_pose, ref_vel, d: float | np.ndarray = 0.0, active=None
     ) -> np.ndarray:
@@ -1053,7 +1064,7 @@ class BatchedLeaderMPC(BatchedMPC):
         if _compiled.ENABLED and cfg.discretisation == "euler":
             period = self._kernel_buffers().period
             leader_period_data(
-                pose, ref_pose, ref_vel, np.array(np.broadcast_to(d, self.Q), dtype=float),
+                pose, ref_pose, ref_vel, self._d_rows(d),
                 cfg.include_d, cfg.T, self._u_prev, lo, hi, *period[:8],
             )  # fmt: skip
         else:
