@@ -307,3 +307,50 @@ def test_a_batched_reset_of_some_rows_is_their_resets_one_by_one(kw):
         np.testing.assert_array_equal(ra[0], rb[0])
         for x, y in zip(tasks[0].observations(None), tasks[1].observations(None)):
             np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("kernels", [True, False], ids=["compiled", "numpy"])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(preset="random", param_randomization=0.3),
+        dict(preset="realistic", trajectory="random_smooth"),
+    ],
+    ids=["shared_trajectory_randomized_plant", "per_row_trajectories"],
+)
+def test_derived_quantities_after_a_partial_reset_are_a_full_recomputation(
+    monkeypatch, kernels, kw
+):
+    """After resets of some rows (and a restore of others), the engine recomputes its cached
+    references, errors and formation states for those rows only; the result must equal a
+    recomputation of every row from the state (oracle: ``derived()`` with the cache
+    dropped), and quantities read before the reset keep their values."""
+    import wmrf_env._compiled as _compiled
+    from wmrf_env.config import make_config
+    from wmrf_env.envs.core import FormationTask
+
+    monkeypatch.setattr(_compiled, "ENABLED", kernels and _compiled.ENABLED)
+    kw = dict(kw)  # the parametrized dict is shared between the kernel cases
+    cfg = make_config(kw.pop("preset"), **kw)
+    task = FormationTask(cfg, 6)
+    task.reset_rows([np.random.default_rng(s) for s in range(6)], np.arange(6))
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        task.step(rng.uniform(-1, 1, (6, 1 + task.n, 2)))
+    eng = task.engine
+    before = eng.derived()
+    kept = before.leader_error.copy()
+    snap = eng.snapshot()
+    task.step(rng.uniform(-1, 1, (6, 1 + task.n, 2)))
+    eng.derived()
+    task.reset_rows([np.random.default_rng(50), np.random.default_rng(51)], np.array([4, 1]))
+    eng.restore_rows(snap, np.array([2]))
+    task.reset(np.random.default_rng(52), np.array([1]))
+    patched = eng.derived()
+    eng._derived = None  # the oracle: every row recomputed from the state
+    full = eng.derived()
+    for name, a, b in zip(patched._fields, patched, full):
+        for x, y in zip(a, b) if isinstance(a, tuple) else [(a, b)]:
+            np.testing.assert_array_equal(x, y, err_msg=name)
+    np.testing.assert_array_equal(before.leader_error, kept)
+    assert not np.array_equal(patched.leader_error[1], kept[1])  # row 1 did change

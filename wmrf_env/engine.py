@@ -118,6 +118,7 @@ class FormationEngine:
             np.zeros((B, 2)), np.zeros((B, 2)), np.zeros((B, n, 2)), np.zeros((B, n, 2))
         )
         self._derived: Derived | None = None
+        self._stale: np.ndarray | None = None  # rows of _derived to recompute
 
     def _shared_d(self, d: float) -> np.ndarray:
         """``np.full(B, d)``, made once per value (read-only: the kernels only read it)."""
@@ -180,7 +181,10 @@ class FormationEngine:
         if self.leader_torque_offset is not None:
             self.leader_torque_offset[idx] = 0.0
         self._draw_disturbances(rng, idx)
-        self._derived = None
+        if m == self.B:
+            self._derived = None
+        else:
+            self._stale_rows(idx)
 
     def _draw_plants(self, rng: np.random.Generator | RowGenerators, idx) -> None:
         f = self.cfg.param_randomization
@@ -259,36 +263,79 @@ class FormationEngine:
 
     # -- derived quantities ----------------------------------------------------------------
     def derived(self) -> Derived:
-        """References, errors and formation states at the current time (computed once)."""
+        """References, errors and formation states at the current time (computed once).
+
+        After a reset or restore of some rows only, the cached quantities are recomputed for
+        those rows (each row's numbers depend on that row alone: the same values as a full
+        recomputation, tested).
+        """
         if self._derived is None:
-            rows = np.arange(self.B)
-            trs = self.trajectories  # one shared trajectory object (a C-level identity check)
-            if len(set(map(id, trs))) == 1:
-                both = self.trajectories[0](np.array((self.t, self.t + self.cfg.lookahead)))
-                pose, vel, acc = both
-                ref = ReferenceSample(pose[0], vel[0], acc[0])
-                ahead = ReferenceSample(pose[1], vel[1], acc[1])
-            else:
-                ref = self._reference_rows(self.t, rows)
-                ahead = self._reference_rows(self.t + self.cfg.lookahead, rows)
-            if _compiled.ENABLED:  # the same equations, compiled (tests/test_kernels.py)
-                e, X = np.empty((self.B, 3)), np.empty((self.B, self.n, 3))
-                fe = np.empty((self.B, self.n, 3))
-                p = self.leader_plant
-                d = self._shared_d(p.d) if isinstance(p, RobotParams) else p.d
-                _kernels.errors_kernel(
-                    self.leader, self.followers, np.asarray(ref.pose, dtype=float),
-                    self.slots, d, e, X, fe,
-                )  # fmt: skip
-            else:
-                e = self.leader[:, POSE] - ref.pose
-                e[:, 2] = wrap_angle(e[:, 2])
-                X = poses_to_formation(
-                    self.leader[:, None, POSE], self.followers[..., POSE], self.leader_d()
-                )
-                fe = formation_error(X, self.slots[None])
-            self._derived = Derived(ref, ahead, e, X, fe)
+            self._derived = self._derive(np.arange(self.B))
+            self._stale = None
+        elif self._stale is not None:
+            rows, old = self._stale, self._derived
+            part = self._derive(rows)
+            self._stale = None
+
+            def put(full: np.ndarray, sub: np.ndarray) -> np.ndarray:
+                out = full.copy()  # a new array: a caller's earlier reference stays as it was
+                out[rows] = sub
+                return out
+
+            ref = ReferenceSample(*map(put, old.ref, part.ref))
+            ahead = ReferenceSample(*map(put, old.ahead, part.ahead))
+            self._derived = Derived(
+                ref,
+                ahead,
+                put(old.leader_error, part.leader_error),
+                put(old.formation, part.formation),
+                put(old.formation_error, part.formation_error),
+            )
         return self._derived
+
+    def _stale_rows(self, idx) -> None:
+        """Rows ``idx`` changed outside a step: :meth:`derived` recomputes them only."""
+        if self._derived is None:
+            return
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        self._stale = idx if self._stale is None else np.union1d(self._stale, idx)
+
+    def _derive(self, rows: np.ndarray) -> Derived:
+        """:class:`Derived` of the envs ``rows`` (all of them, or a sorted subset)."""
+        m = len(rows)
+        full = m == self.B
+        t = self.t if full else self.t[rows]
+        leader = self.leader if full else self.leader[rows]
+        followers = self.followers if full else self.followers[rows]
+        trs = self.trajectories  # one shared trajectory object (a C-level identity check)
+        if len(set(map(id, trs))) == 1:
+            both = self.trajectories[0](np.array((t, t + self.cfg.lookahead)))
+            pose, vel, acc = both
+            ref = ReferenceSample(pose[0], vel[0], acc[0])
+            ahead = ReferenceSample(pose[1], vel[1], acc[1])
+        else:
+            ref = self._reference_rows(t, rows)
+            ahead = self._reference_rows(t + self.cfg.lookahead, rows)
+        p = self.leader_plant
+        if _compiled.ENABLED:  # the same equations, compiled (tests/test_kernels.py)
+            e, X = np.empty((m, 3)), np.empty((m, self.n, 3))
+            fe = np.empty((m, self.n, 3))
+            if isinstance(p, RobotParams):
+                d = self._shared_d(p.d) if full else np.full(m, p.d)
+            else:
+                d = p.d if full else p.d[rows]
+            _kernels.errors_kernel(
+                leader, followers, np.asarray(ref.pose, dtype=float), self.slots, d, e, X, fe
+            )
+        else:
+            e = leader[:, POSE] - ref.pose
+            e[:, 2] = wrap_angle(e[:, 2])
+            d_l = self.leader_d()
+            if not isinstance(d_l, float) and not full:
+                d_l = d_l[rows]
+            X = poses_to_formation(leader[:, None, POSE], followers[..., POSE], d_l)
+            fe = formation_error(X, self.slots[None])
+        return Derived(ref, ahead, e, X, fe)
 
     def leader_error(self) -> np.ndarray:
         """``q_l - q_r`` in the world frame, theta wrapped: (B, 3)."""
@@ -369,7 +416,7 @@ class FormationEngine:
         for k in ("leader_aux", "follower_aux"):
             for cur, old in zip(getattr(self, k), snap[k]):
                 cur[rows] = old[rows]
-        self._derived = None
+        self._stale_rows(rows)
 
     def finite_rows(self) -> np.ndarray:
         """Which envs' states (robots and the models' carried state) are all finite: (B,)."""
