@@ -209,23 +209,31 @@ class ReferencePolicy(FormationPolicyBase):
             seen = (fl[:, POSE], fl[:, VEL])
         robots = np.concatenate([leader[:, None], followers], axis=1)
         fresh = np.isnan(self.z_d[:, 0, 0])
-        self.z_d[fresh] = robots[fresh][..., Z]
+        if fresh.any():
+            self.z_d[fresh] = robots[fresh][..., Z]
         j = self.k % self.decimation
         due = j == 0
-        if due.any():
-            self.cmd_prev[due] = self.cmd[due]
+        every = bool(due.all())
+        if every or due.any():
+            if every:
+                self.cmd_prev[...] = self.cmd
+            else:
+                self.cmd_prev[due] = self.cmd[due]
             vd, fc = self.ctrl.plan(
                 leader[:, POSE],
                 leader[:, VEL],
                 followers[..., POSE],
                 ref,
-                active=None if due.all() else due,
+                active=None if every else due,
                 leader_seen=seen,
                 leader_d=self.leader_d,
             )
             if self.lateral_integral:
                 vd = self._integral_action(vd, leader, ref.pose, due)
-            self.cmd[due] = np.concatenate([vd[:, None], fc], axis=1)[due]
+            if every:
+                self.cmd[:, 0], self.cmd[:, 1:] = vd, fc
+            else:
+                self.cmd[due] = np.concatenate([vd[:, None], fc], axis=1)[due]
         self.k += 1
         out = self.cmd.copy()
         pc = None if self.predictor is None else self.predictor.cfg
