@@ -518,3 +518,33 @@ def test_the_torque_hold_with_one_shared_time_and_a_class_the_kernel_does_not_kn
     for x, y in zip(a, b):
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
     assert a[1].shape == (3, 2) and np.all(a[1] > 2.0)  # the ramp's mean over the substeps
+
+
+def test_the_kernels_bumps_skip_exp_only_where_its_value_is_known():
+    """The kernel skips ``exp`` where its value is known (an argument below -746, a zero
+    amplitude); every term must still be the formula's number bit for bit (oracle: the
+    formula with ``math.exp``, signed zeros included) and the class's value (oracle:
+    ``GaussianBumps.__call__``), far and near times, an infinite amplitude and NaN
+    included."""
+    import math
+
+    from wmrf_env.robots import _kernels
+    from wmrf_env.robots.velocity_loop import _pack_terms
+
+    amp = np.array([[[0.0, -0.0, 7.5, -3.0, np.inf, np.nan]]]).repeat(2, axis=1)  # (1, 2, 6)
+    centre = np.array([[[5.0, 30.0, 12.0, 0.3, 20.0, 8.0]]]).repeat(2, axis=1)
+    width = np.array([[[0.25, 1.0, 0.25, 0.5, 0.25, 1.0]]]).repeat(2, axis=1)
+    vel = np.zeros((1, 2))
+    for k in range(6):  # one bump at a time: the kernel's sum is then the term itself
+        sl = slice(k, k + 1)
+        bump = GaussianBumps(amp[..., sl], centre[..., sl], width[..., sl])
+        leaves, tp = _pack_terms((bump,), (1,), 1)
+        for t in (0.0, 2.0, 2.513, 2.347, 11.9, 12.0, 19.99, 25.0, 39.0):  # 2.513: a subnormal term
+            a, c, w = (float(x[0, 0, k]) for x in (amp, centre, width))
+            formula = a * math.exp(-((t - c) ** 2) / (2.0 * w**2))  # inf * 0.0 is nan
+            got = _kernels._time_terms(leaves, tp, 0, 0, t)
+            assert np.array_equal(got, formula, equal_nan=True), (k, t, got, formula)
+            assert np.signbit(got) == np.signbit(formula), (k, t, got, formula)
+            with np.errstate(invalid="ignore"):
+                want = bump(t, vel)[0, 0]
+            assert np.array_equal(got, want, equal_nan=True), (k, t, got, want)

@@ -51,6 +51,21 @@ def _log(logbuf, slot, j, b, x0, x1):
         logbuf[slot, j, b, 1] = x1
 
 
+@_jit_inline
+def _bump(amp, centre, w, t):
+    """``amp exp(-(t - centre)^2 / (2 w^2))`` (GaussianBumps), no ``exp`` where it is known.
+
+    ``exp`` of an argument below -746 is 0.0 in double precision (it rounds to zero), and
+    of an argument <= 0 a finite value, so there (and for a zero amplitude) the term is
+    ``amp * 0.0``: the same number as evaluating it, signed zeros, infinities and NaN
+    included.
+    """
+    arg = -((t - centre) ** 2) / (2.0 * w**2)
+    if arg < -746.0 or (amp == 0.0 and arg <= 0.0):
+        return amp * 0.0
+    return amp * math.exp(arg)
+
+
 @_jit
 def _time_terms(leaves, tp, b, ch, t):
     """Channel ``ch`` of robot ``b``'s time-only terms at ``t``, summed left to right.
@@ -67,11 +82,9 @@ def _time_terms(leaves, tp, b, ch, t):
             for k in range(k0 + 1, k0 + K):
                 x += tp[b, ch, k, 0] * math.sin(tp[b, ch, k, 1] * t + tp[b, ch, k, 2])
         else:
-            w = tp[b, ch, k0, 2]
-            x = tp[b, ch, k0, 0] * math.exp(-((t - tp[b, ch, k0, 1]) ** 2) / (2.0 * w**2))
+            x = _bump(tp[b, ch, k0, 0], tp[b, ch, k0, 1], tp[b, ch, k0, 2], t)
             for k in range(k0 + 1, k0 + K):
-                w = tp[b, ch, k, 2]
-                x += tp[b, ch, k, 0] * math.exp(-((t - tp[b, ch, k, 1]) ** 2) / (2.0 * w**2))
+                x += _bump(tp[b, ch, k, 0], tp[b, ch, k, 1], tp[b, ch, k, 2], t)
         F = x if i == 0 else F + x
     return F
 
