@@ -338,6 +338,30 @@ def test_sig_function():
     assert_allclose(sig(np.array([4.0, -4.0]), np.array([0.5, 0.5])), [2.0, -2.0])
 
 
+def test_sig_of_one_half_is_the_correctly_rounded_square_root():
+    """``|x|^(1/2)`` is ``sqrt(|x|)`` bit for bit (oracle: ``math.sqrt``, correctly rounded),
+    for a scalar exponent and per channel next to another exponent (oracle: ``math.pow``
+    for that channel), here and in the compiled kernel's ``_power``."""
+    import math
+
+    from wmrf_env import _compiled
+    from wmrf_env.robots._kernels import _power
+
+    x = np.exp(np.random.default_rng(0).uniform(-40.0, 5.0, (4000, 2))) * np.array([1.0, -1.0])
+    root = np.array([[math.sqrt(abs(v)) for v in row] for row in x])
+    np.testing.assert_array_equal(sig(x, 0.5), np.sign(x) * root)
+    mixed = sig(x, np.array([0.5, 0.7]))
+    np.testing.assert_array_equal(mixed[:, 0], root[:, 0])
+    np.testing.assert_array_equal(mixed[:, 1], -(np.abs(x[:, 1]) ** np.full(len(x), 0.7)))
+    if _compiled.ENABLED:
+        # with the values where this machine's libm pow(v, 0.5) is not sqrt(v), if any
+        many = np.exp(np.random.default_rng(1).uniform(-40.0, 5.0, 100_000))
+        hard = [v for v in many if math.pow(v, 0.5) != math.sqrt(v)]
+        for v in hard + list(many[:200]):
+            assert _power(v, 0.5) == math.sqrt(v), v
+        assert all(_power(v, 0.7) == math.pow(v, 0.7) for v in many[:200])
+
+
 def lemma_closed_form(x0, k, alpha, t):
     """Eq. (23): |x|^(1-a) = |x0|^(1-a) - k (1-a) t until T = |x0|^(1-a) / (k (1-a)), then 0."""
     base = np.maximum(np.abs(x0) ** (1 - alpha) - k * (1 - alpha) * t, 0.0)

@@ -38,6 +38,12 @@ def _sgn(x):
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else (x if x != x else 0.0))
 
 
+@_jit_inline
+def _power(m, g):
+    """``m ** g`` for ``m >= 0`` or NaN; ``g = 1/2`` by ``sqrt`` (see ``atsmc.sig``)."""
+    return math.sqrt(m) if g == 0.5 else m**g
+
+
 @_jit
 def _clip(x, lo, hi):  # NaN passes through, as np.clip
     return lo if x < lo else (hi if x > hi else x)
@@ -252,8 +258,8 @@ def _leader_period(
             e1 = th - zd1
             ed0 = v - vd0
             ed1 = w - vd1
-            Ed0 = _sgn(e0) * abs(e0) ** g0  # eq. (24)
-            Ed1 = _sgn(e1) * abs(e1) ** g1
+            Ed0 = _sgn(e0) * _power(abs(e0), g0)  # eq. (24)
+            Ed1 = _sgn(e1) * _power(abs(e1), g1)
             s0 = ed0 + N0 * E0
             s1 = ed1 + N1 * E1
             if phi > 0.0:

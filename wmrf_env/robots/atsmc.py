@@ -24,8 +24,16 @@ from wmrf_env._validation import as_vector, check_nonnegative, check_positive
 
 
 def sig(x: np.ndarray, alpha) -> np.ndarray:
-    """``sig^alpha(x) = sgn(x) |x|^alpha`` (Lemma 3.2)."""
-    return np.sign(x) * np.abs(x) ** alpha
+    """``sig^alpha(x) = sgn(x) |x|^alpha`` (Lemma 3.2).
+
+    ``|x|^(1/2)`` is taken as ``sqrt(|x|)``, correctly rounded (a libm ``pow`` may differ
+    from it by one unit in the last place, depending on the machine), as the compiled
+    kernel does.
+    """
+    mag = np.abs(x)
+    if np.ndim(alpha) == 0 and alpha == 0.5:
+        return np.sign(x) * np.sqrt(mag)
+    return np.sign(x) * np.where(np.equal(alpha, 0.5), np.sqrt(mag), mag**alpha)
 
 
 AntiWindup = Literal["none", "projection", "conditional"]
