@@ -42,6 +42,8 @@ def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
     of a convolution (the same averages to ~1e-13 N).
     """
     pad = np.pad(np.asarray(x, dtype=float), (n // 2, n - 1 - n // 2), mode="edge")
+    if not np.isfinite(pad).all():  # a running sum would carry an inf or NaN past its window
+        return np.convolve(pad, np.ones(n) / n, mode="valid")
     run = np.concatenate(([0.0], np.cumsum(pad)))
     return (run[n:] - run[:-n]) / n
 

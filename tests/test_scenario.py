@@ -260,3 +260,11 @@ def test_the_moving_average_is_the_edge_padded_convolution(n):
     got = _moving_average(x, n)
     assert got.shape == x.shape
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+    # a non-finite sample spoils only the windows that contain it, as in the convolution
+    x[2000] = np.inf
+    pad = np.pad(x, (n // 2, n - 1 - n // 2), mode="edge")
+    with np.errstate(invalid="ignore"):
+        expected = np.convolve(pad, np.ones(n) / n, mode="valid")
+        got = _moving_average(x, n)
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(expected))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)

@@ -354,3 +354,29 @@ def test_derived_quantities_after_a_partial_reset_are_a_full_recomputation(
             np.testing.assert_array_equal(x, y, err_msg=name)
     np.testing.assert_array_equal(before.leader_error, kept)
     assert not np.array_equal(patched.leader_error[1], kept[1])  # row 1 did change
+
+
+@pytest.mark.parametrize(
+    "rows",
+    [np.array([2, 0]), np.array([False, True, True, False]), slice(1, 3), [3, 3, 1], np.arange(4)],
+    ids=["unsorted", "mask", "slice", "duplicates", "all"],
+)
+def test_a_restore_after_derived_quantities_were_read_recomputes_the_restored_rows(rows):
+    """``restore_rows`` with any index (unsorted, a mask, a slice, duplicates, every row)
+    after the derived quantities were read: each row must equal a recomputation from the
+    state (oracle: ``derived()`` with the cache dropped)."""
+    from wmrf_env.config import FormationConfig
+    from wmrf_env.engine import FormationEngine
+
+    e = FormationEngine(FormationConfig(disturbance="none", initial="random"), 4)
+    e.reset(np.random.default_rng(0))
+    snap = e.snapshot()
+    e.step(np.full((4, 2), [1.0, 0.3]), np.full((4, e.n, 2), [1.0, 0.1]))
+    e.derived()
+    e.restore_rows(snap, rows)
+    got = e.derived()
+    e._derived = None
+    want = e.derived()
+    for name, a, b in zip(got._fields, got, want):
+        for x, y in zip(a, b) if isinstance(a, tuple) else [(a, b)]:
+            np.testing.assert_array_equal(x, y, err_msg=name)

@@ -297,8 +297,13 @@ class FormationEngine:
         """Rows ``idx`` changed outside a step: :meth:`derived` recomputes them only."""
         if self._derived is None:
             return
-        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
-        self._stale = idx if self._stale is None else np.union1d(self._stale, idx)
+        rows = np.unique(np.arange(self.B)[idx])  # any index (mask, slice, order) as sorted rows
+        if self._stale is not None:
+            rows = np.union1d(self._stale, rows)
+        if len(rows) == self.B:
+            self._derived = self._stale = None
+        else:
+            self._stale = rows
 
     def _derive(self, rows: np.ndarray) -> Derived:
         """:class:`Derived` of the envs ``rows`` (all of them, or a sorted subset)."""
