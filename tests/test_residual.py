@@ -565,8 +565,8 @@ def test_train_says_how_it_rounds_steps_prints_progress_and_defines_its_rates(
     tmp_path, monkeypatch
 ):
     """total_steps=500 with rollouts of 100 x 2 = 200 steps: the run says it stops at 600
-    (and does); with no progress bar it prints progress lines; summary.json defines every
-    rate, and the rate without validation is at least the one with it."""
+    (and does); with no progress bar it prints progress lines; summary.json holds and
+    defines every rate (their arithmetic: the next test)."""
     pytest.importorskip("stable_baselines3")
     from training import train as tr
 
@@ -580,7 +580,14 @@ def test_train_says_how_it_rounds_steps_prints_progress_and_defines_its_rates(
     saved = json.loads((tmp_path / "summary.json").read_text())
     for key in ("steps_per_s", "train_steps_per_s", "validation_time_s", "wall_time_s"):
         assert key in saved["definitions"] and saved[key] is not None
-    # each rate times its saved time gives back the 600 steps (an identity; no speed asserted)
-    wall, val = saved["wall_time_s"], saved["validation_time_s"]
-    assert saved["steps_per_s"] * wall == pytest.approx(saved["num_timesteps"])
-    assert saved["train_steps_per_s"] * (wall - val) == pytest.approx(saved["num_timesteps"])
+
+
+def test_the_summary_rates_are_steps_over_their_times():
+    """``run_rates`` on given times (no clock): steps / wall with validation, steps / (wall -
+    validation) without, and None for no steps or no time left (oracle: the arithmetic)."""
+    from training.train import run_rates
+
+    assert run_rates(600, 4.0, 1.0) == {"steps_per_s": 150.0, "train_steps_per_s": 200.0}
+    assert run_rates(0, 4.0, 1.0) == {"steps_per_s": None, "train_steps_per_s": None}
+    assert run_rates(600, 2.0, 2.0) == {"steps_per_s": 300.0, "train_steps_per_s": None}
+    assert run_rates(600, 0.0, 0.0) == {"steps_per_s": None, "train_steps_per_s": None}

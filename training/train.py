@@ -212,6 +212,19 @@ SUMMARY_DEFINITIONS = {
 }
 
 
+def run_rates(trained: int, wall: float, val_time: float) -> dict[str, float | None]:
+    """``steps_per_s`` and ``train_steps_per_s`` as :data:`SUMMARY_DEFINITIONS` defines them.
+
+    None where no step was trained or the time is not positive.
+    """
+    return {
+        "steps_per_s": (trained / wall) if trained > 0 and wall > 0 else None,
+        "train_steps_per_s": (
+            trained / (wall - val_time) if trained > 0 and wall > val_time else None
+        ),
+    }
+
+
 def train(
     cfg: TrainConfig, *, resume: bool = False, force: bool = False, log=print
 ) -> dict[str, Any]:
@@ -337,10 +350,7 @@ def train(
         "total_steps": cfg.total_steps,
         "wall_time_s": wall,
         "validation_time_s": val_time,
-        "steps_per_s": (trained / wall) if trained > 0 and wall > 0 else None,
-        "train_steps_per_s": (
-            trained / (wall - val_time) if trained > 0 and wall > val_time else None
-        ),
+        **run_rates(trained, wall, val_time),
         "best_val_rmse": best,
         "history": history,
         "definitions": SUMMARY_DEFINITIONS,
