@@ -1041,12 +1041,9 @@ class BatchedLeaderMPC(BatchedMPC):
         super().__init__(config, batch)
 
     def _d_rows(self, d) -> np.ndarray:
-        """``d`` as one float per QP (Q,); a number's row is made once per value."""
+        """``d`` (a number, or one per QP) as one float per QP (Q,)."""
         if type(d) is float or type(d) is int:
-            cached = self.__dict__.get("_d_cache")
-            if cached is None or cached[0] != d:
-                cached = self._d_cache = (d, np.full(self.Q, float(d)))
-            return cached[1]
+            return np.full(self.Q, float(d))
         return np.array(np.broadcast_to(d, self.Q), dtype=float)
 
     def __call__(

@@ -159,13 +159,6 @@ class ReferenceController:
             rows = (envs[:, None] * self.n + np.arange(self.n)[None]).reshape(-1)
             self.follower_mpc.reset_rows(rows)
 
-    def _d_rows(self, d: float) -> np.ndarray:
-        """``np.full(batch, d)``, made once per value of ``d``."""
-        cached = self.__dict__.get("_d_cache")
-        if cached is None or cached[0] != d:
-            cached = self._d_cache = (d, np.full(self.batch, float(d)))
-        return cached[1]
-
     def plan(
         self,
         leader_pose: np.ndarray,
@@ -203,7 +196,7 @@ class ReferenceController:
             if _compiled.ENABLED:  # the same eqs. (6), (7), (10), compiled
                 X = np.empty((B, n, 3))
                 poses_to_formation_kernel(
-                    np.ascontiguousarray(lp), np.ascontiguousarray(fp), self._d_rows(d), X
+                    np.ascontiguousarray(lp), np.ascontiguousarray(fp), np.full(B, float(d)), X
                 )
             else:
                 X = poses_to_formation(lp[:, None, :], fp, d)

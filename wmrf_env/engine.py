@@ -120,15 +120,6 @@ class FormationEngine:
         self._derived: Derived | None = None
         self._stale: np.ndarray | None = None  # rows of _derived to recompute
 
-    def _shared_d(self, d: float) -> np.ndarray:
-        """``np.full(B, d)``, made once per value (read-only: the kernels only read it)."""
-        cached = self.__dict__.get("_d_rows")
-        if cached is None or cached[0] != d:
-            rows = np.full(self.B, d)
-            rows.flags.writeable = False
-            cached = self._d_rows = (d, rows)
-        return cached[1]
-
     # -- episode draws ---------------------------------------------------------------------
     def reset(
         self, rng: np.random.Generator | RowGenerators, idx: np.ndarray | None = None
@@ -326,7 +317,7 @@ class FormationEngine:
             e, X = np.empty((m, 3)), np.empty((m, self.n, 3))
             fe = np.empty((m, self.n, 3))
             if isinstance(p, RobotParams):
-                d = self._shared_d(p.d) if full else np.full(m, p.d)
+                d = np.full(m, p.d)
             else:
                 d = p.d if full else p.d[rows]
             _kernels.errors_kernel(

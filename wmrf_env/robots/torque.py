@@ -95,15 +95,6 @@ class TorqueRobot(RobotModel):
     inner_loop = False
     force_input = True
 
-    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(-u_max, u_max)`` as float arrays, made once per value of ``u_max``."""
-        um = self.settings.u_max
-        cached = self.__dict__.get("_limits_of")
-        if cached is None or cached[0] is not um:
-            hi = np.asarray(um, dtype=float)
-            cached = self._limits_of = (um, (-hi, hi))
-        return cached[1]
-
     @property
     def scale(self) -> ActionScale:
         um = np.asarray(self.settings.u_max)
@@ -112,9 +103,9 @@ class TorqueRobot(RobotModel):
     def step(
         self, robot: np.ndarray, aux: tuple, command: np.ndarray, ctx: StepContext
     ) -> RobotStep:
-        lo, hi = self._limits()
+        hi = np.asarray(self.settings.u_max, dtype=float)
         u = command if ctx.torque_offset is None else command + ctx.torque_offset
-        u = np.minimum(np.maximum(u, lo), hi)  # np.clip's values (NaN passes), fewer layers
+        u = np.minimum(np.maximum(u, -hi), hi)  # np.clip's values (NaN passes), fewer layers
         substeps = self.settings.physics_substeps
         new, F = hold_torque(robot, u, ctx.t, ctx.dt, substeps, ctx.plant, ctx.disturbance)
         return RobotStep(new, aux, u, F)
