@@ -297,7 +297,9 @@ def _leader_period(
                     u1 = _clip(u1, -um1, um1)
             u0 = _clip(u0, -alim[b, 0], alim[b, 0])
             u1 = _clip(u1, -alim[b, 1], alim[b, 1])
-            # ((t_1 + t_2 + ...) + coulomb_viscous) * scale, as the classes order it
+            # ((t_1 + t_2 + ...) + coulomb_viscous) * scale, as the classes order it: the
+            # lines of _disturbance, written out (with that helper inlined here the inner
+            # step measured 4-20 % slower)
             if time_mode == 1:
                 F0, F1 = F_time[j, b, 0], F_time[j, b, 1]
             elif time_mode == 2:
