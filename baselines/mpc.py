@@ -70,6 +70,8 @@ from baselines._mpc_kernels import (
     follower_period_data,
     leader_period_data,
     post_solve,
+    psi_from_blocks,
+    qp_finite,
     shortcut_qp,
 )
 from wmrf_env._validation import (
@@ -645,7 +647,7 @@ class _KernelBuffers:
     def __init__(self, Q: int, cfg: MPCConfig, nvar: int, n_rows: int) -> None:
         nz, ny = 2 * cfg.Nc, 3 * cfg.Np
         e = np.empty
-        self.Psi, self.free = e((Q, ny, nz)), e((Q, ny))
+        self.M, self.free = e((Q, cfg.Np, 3, 2)), e((Q, ny))  # M: the blocks of Psi
         self.Hz, self.gz = e((Q, nz, nz)), e((Q, nz))
         self.no_y = np.zeros((Q, 3))
         self.H, self.f = e((Q, nvar, nvar)), e((Q, nvar))
@@ -814,25 +816,17 @@ class BatchedMPC:
         """
         cfg, Q, soft = self.config, self.Q, self.soft_outputs
         b = self._kernel_buffers()
+        y_lo, y_hi = (p.y_lo, p.y_hi) if soft else (b.no_y, b.no_y)
         # the period's arrays are float64 (numba compiles one variant per layout)
         condense_qp(
             p.A_T, p.B_T, p.w_T, p.x_err, p.u_prev, cfg.Np, cfg.Nc, self._qdiag,
-            self._Rbar, b.Psi, b.free, b.Hz, b.gz,
+            self._Rbar, b.M, b.free, b.Hz, b.gz,
         )  # fmt: skip
-        daqp_arrays(
-            b.Psi, b.free, b.Hz, b.gz, p.u_lo, p.u_hi, p.u_prev,
-            p.y_lo if soft else b.no_y, p.y_hi if soft else b.no_y, self._du_max,
-            cfg.Np, cfg.Nc, soft, self._slack_weight, not b.filled, b.H, b.f, b.A, b.bu, b.bl,
-            b.finite,
-        )  # fmt: skip
-        b.filled = True
         sol = b.sol
-        sol.x[:] = np.nan
-        sol.status[:] = STATUS_UNSOLVED
-        sol.iterations[:] = 0  # as QPResult.empty: rows never solved record zeros
-        sol.solve_time[:] = 0.0
-        sol.wall_time[:] = 0.0
-        b.solved[:] = False
+        qp_finite(
+            b.M, b.Hz, b.gz, p.u_lo, p.u_hi, p.u_prev, b.free, y_lo, y_hi, soft, b.finite,
+            STATUS_UNSOLVED, *sol, b.solved,
+        )  # fmt: skip
         finite = b.finite
         if not (finite.all() if all_rows else finite[rows].all()):  # never handed to a solver
             # (as _solve): their own status
@@ -843,9 +837,8 @@ class BatchedMPC:
         if len(rows_ok) and self._use_shortcut(len(rows_ok)):
             t0 = time.perf_counter()
             shortcut_qp(
-                b.Hz, b.gz, b.Psi, b.free, p.u_lo, p.u_hi, p.u_prev,
-                p.y_lo if soft else b.no_y, p.y_hi if soft else b.no_y, self._du_max, soft,
-                rows_ok, 1e-9, sol.x, sol.status, b.solved,
+                b.Hz, b.gz, b.M, b.free, p.u_lo, p.u_hi, p.u_prev, y_lo, y_hi, self._du_max,
+                soft, rows_ok, 1e-9, sol.x, sol.status, b.solved,
             )  # fmt: skip
             per = (time.perf_counter() - t0) / len(rows_ok)
             hit = rows_ok[b.solved[rows_ok]]
@@ -853,12 +846,19 @@ class BatchedMPC:
             sol.wall_time[hit] = per
             sol.iterations[hit] = 0
             rows_ok = rows_ok[~b.solved[rows_ok]]
+        if len(rows_ok):  # DAQP's arrays of the QPs it solves
+            daqp_arrays(
+                b.M, b.free, b.Hz, b.gz, p.u_lo, p.u_hi, p.u_prev, y_lo, y_hi, self._du_max,
+                cfg.Nc, soft, self._slack_weight, not b.filled, rows_ok, b.H, b.f, b.A, b.bu,
+                b.bl,
+            )  # fmt: skip
+            b.filled = True
         it = cfg.max_iter
         for r in rows_ok:
             _daqp_solve(sol, r, b.H[r], b.f[r], b.A[r], b.bu[r], b.bl[r], it)
         post_solve(
             sol.x, sol.status, _ACCEPTED, act, self._plan, self._has_plan, self._plan_age,
-            p.u_prev, p.u_stop, p.u_lo, p.u_hi, self._du_max, b.Psi, b.free, soft,
+            p.u_prev, p.u_stop, p.u_lo, p.u_hi, self._du_max, b.M, b.free, soft,
             b.cmd, b.pred, b.slack, b.label, b.moved,
         )  # fmt: skip
         self.last_predictions = b.pred.reshape(Q, cfg.Np, 3).copy()
@@ -887,13 +887,14 @@ class BatchedMPC:
     def _condense_compiled(self, p: _Period):
         """``(Psi, free, H, g)`` of every QP by ``condense_qp`` (diagonal output weight)."""
         cfg, Q, nz, ny = self.config, self.Q, self.nz, 3 * self.config.Np
-        Psi, free = np.empty((Q, ny, nz)), np.empty((Q, ny))
+        M, Psi, free = np.empty((Q, cfg.Np, 3, 2)), np.empty((Q, ny, nz)), np.empty((Q, ny))
         Hz, gz = np.empty((Q, nz, nz)), np.empty((Q, nz))
         f64 = lambda a: np.ascontiguousarray(a, dtype=float)
         condense_qp(
             f64(p.A_T), f64(p.B_T), f64(p.w_T), f64(p.x_err), f64(p.u_prev), cfg.Np, cfg.Nc,
-            self._qdiag, self._Rbar, Psi, free, Hz, gz,
+            self._qdiag, self._Rbar, M, free, Hz, gz,
         )  # fmt: skip
+        psi_from_blocks(M, cfg.Nc, Psi)
         return Psi, free, Hz, gz
 
     def _build_qp(self, p: _Period, rows: np.ndarray) -> tuple[QP, np.ndarray]:
