@@ -72,15 +72,46 @@ def _bump(amp, centre, w, t):
     return amp * math.exp(arg)
 
 
+#: ``exp(-50)`` (1.93e-22) rounded up, with room for the rounding of ``exp`` and the sums
+_EXP_M50_UP = 2e-22
+
+
+@_jit_inline
+def _bumps_vanish(tp, b, ch, k0, K, t, F):
+    """Whether ``F + (bumps k0 .. k0 + K - 1 at t)`` is ``F`` exactly, without ``exp``.
+
+    True when ``F`` is nonzero, each bump's argument is at most -50 (so its term is at most
+    ``|amp| exp(-50)``) and the terms' bound ``sum |amp| * 2e-22`` (finite) is at most
+    ``|F| 2^-55``. That bound is below half the spacing of the doubles next to ``F`` (for
+    ``2^e <= |F| < 2^(e+1)`` the smaller spacing is ``2^(e-53)``, and
+    ``|F| 2^-55 < 2^(e-54)``), so round-to-nearest returns ``F`` itself. Infinite or NaN
+    amplitudes and a zero ``F`` (whose sign a zero term could flip) are never skipped.
+    """
+    if not (F != 0.0):  # zero or NaN
+        return False
+    s = 0.0
+    for k in range(k0, k0 + K):
+        w = tp[b, ch, k, 2]
+        arg = -((t - tp[b, ch, k, 1]) ** 2) / (2.0 * w**2)  # as _bump
+        if not (arg <= -50.0):  # NaN included
+            return False
+        s += abs(tp[b, ch, k, 0])
+    return math.isfinite(s) and s * _EXP_M50_UP <= abs(F) * 2.0**-55
+
+
 @_jit
 def _time_terms(leaves, tp, b, ch, t):
     """Channel ``ch`` of robot ``b``'s time-only terms at ``t``, summed left to right.
 
-    The formulas of ConstantDisturbance, SinusoidDisturbance and GaussianBumps.
+    The formulas of ConstantDisturbance, SinusoidDisturbance and GaussianBumps. A leaf of
+    bumps whose terms cannot change the sum so far (:func:`_bumps_vanish`) is not
+    evaluated: the sum is the same number.
     """
     F = 0.0
     for i in range(leaves.shape[0]):
         kind, k0, K = leaves[i, 0], leaves[i, 1], leaves[i, 2]
+        if kind == 2 and i > 0 and _bumps_vanish(tp, b, ch, k0, K, t, F):
+            continue
         if kind == 0:
             x = tp[b, ch, k0, 0]
         elif kind == 1:
