@@ -810,9 +810,11 @@ class BatchedMPC:
     ) -> np.ndarray:
         """:meth:`_solve` with DAQP, its numpy work in compiled kernels.
 
-        The same QPs (built by ``condense_qp`` and ``daqp_arrays`` in DAQP's layout), the
-        same unconstrained shortcut (``shortcut_qp``) where :meth:`_use_shortcut` says so,
-        the same per-QP DAQP calls, and the same fallbacks and projection (``post_solve``).
+        The same QPs (built by ``condense_qp``, checked by ``qp_finite``, which also starts
+        the results, and written in DAQP's layout by ``daqp_arrays`` for the QPs DAQP
+        solves), the same unconstrained shortcut (``shortcut_qp``) where
+        :meth:`_use_shortcut` says so, the same per-QP DAQP calls, and the same fallbacks
+        and projection (``post_solve``).
         """
         cfg, Q, soft = self.config, self.Q, self.soft_outputs
         b = self._kernel_buffers()

@@ -555,7 +555,9 @@ def test_bumps_that_cannot_change_the_sum_are_skipped_and_the_sum_is_the_formula
     spacing of the doubles next to the sum so far (``_bumps_vanish``); the kernel's channel
     sum must equal the formula's left-to-right sum ``c + (b_1 + b_2)`` bit for bit (oracle:
     ``math.exp``), signed zeros, subnormals, infinities and NaN included, and the skip
-    must happen in some of the cases (so the test exercises it)."""
+    must happen in some of the cases (so the test exercises it). The cases include sums
+    just above the subnormal range with subnormal terms that round up to a tie, which the
+    skip must not take."""
     import math
 
     from wmrf_env.robots import _kernels
@@ -565,35 +567,37 @@ def test_bumps_that_cannot_change_the_sum_are_skipped_and_the_sum_is_the_formula
     amps = [0.0, -0.0, 1.0, -5.0, 1e5, -1.38e5, 1e6, -4e6, 1e20, np.inf, np.nan]
     args = [-0.5, -49.0, -49.9, -50.0, -50.1, -100.0, -800.0]
     width = 0.5
+    # F just above the subnormal range (odd last bit), terms at argument -50 that round up
+    # to 2^-1074 each: their sum is half the spacing next to F, a tie that rounds F up
+    tie = (0.5000001 / math.exp(-50.0)) * 2.0**-1074
+    tiny_consts = [float(np.nextafter(1.5 * 2.0**-1020, 1.0)), float(np.nextafter(2.0**-1019, 0.0))]
+    cases = [(c, a1, g1, None, None) for c in consts for a1 in amps for g1 in args]
+    cases += [(c, a, -50.0, a, -50.0) for c in tiny_consts for a in (tie, -tie, 2 * tie)]
     skipped = checked = 0
     rng = np.random.default_rng(3)
-    for c in consts:
-        for a1 in amps:
-            for g1 in args:
-                a2, g2 = float(rng.choice(amps)), float(rng.choice(args))
-                t = 10.0  # centres at t + w sqrt(-2 g): the arguments g1, g2
-                c1, c2 = (t + width * math.sqrt(-2.0 * g) for g in (g1, g2))
-                dist = SumDisturbance(
-                    (
-                        ConstantDisturbance(np.array([[c, c]])),
-                        GaussianBumps(
-                            np.array([[[a1, a2]] * 2]),
-                            np.array([[[c1, c2]] * 2]),
-                            np.full((1, 2, 2), width),
-                        ),
-                    )
-                )
-                leaves, tp = _pack_terms(dist.terms, (1,), 1)
-                got = _kernels._time_terms(leaves, tp, 0, 0, t)
-                b1, b2 = (
-                    a * math.exp(-((t - m) ** 2) / (2.0 * width**2))
-                    for a, m in ((a1, c1), (a2, c2))
-                )
-                want = c + (b1 + b2)
-                assert np.array_equal(got, want, equal_nan=True), (c, a1, a2, g1, g2, got, want)
-                if not math.isnan(want):  # (a NaN's sign bit carries no meaning)
-                    assert np.signbit(got) == np.signbit(want), (c, a1, a2, g1, g2, got, want)
-                checked += 1
-                skipped += bool(_kernels._bumps_vanish(tp, 0, 0, 1, 2, t, c))
-    assert checked == len(consts) * len(amps) * len(args)
+    for c, a1, g1, a2, g2 in cases:
+        if a2 is None:
+            a2, g2 = float(rng.choice(amps)), float(rng.choice(args))
+        t = 10.0  # centres at t + w sqrt(-2 g): the arguments g1, g2
+        c1, c2 = (t + width * math.sqrt(-2.0 * g) for g in (g1, g2))
+        dist = SumDisturbance(
+            (
+                ConstantDisturbance(np.array([[c, c]])),
+                GaussianBumps(
+                    np.array([[[a1, a2]] * 2]),
+                    np.array([[[c1, c2]] * 2]),
+                    np.full((1, 2, 2), width),
+                ),
+            )
+        )
+        leaves, tp = _pack_terms(dist.terms, (1,), 1)
+        got = _kernels._time_terms(leaves, tp, 0, 0, t)
+        b1, b2 = (a * math.exp(-((t - m) ** 2) / (2.0 * width**2)) for a, m in ((a1, c1), (a2, c2)))
+        want = c + (b1 + b2)
+        assert np.array_equal(got, want, equal_nan=True), (c, a1, a2, g1, g2, got, want)
+        if not math.isnan(want):  # (a NaN's sign bit carries no meaning)
+            assert np.signbit(got) == np.signbit(want), (c, a1, a2, g1, g2, got, want)
+        checked += 1
+        skipped += bool(_kernels._bumps_vanish(tp, 0, 0, 1, 2, t, c))
+    assert checked == len(consts) * len(amps) * len(args) + 6
     assert 0 < skipped < checked

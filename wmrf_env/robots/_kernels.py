@@ -72,7 +72,8 @@ def _bump(amp, centre, w, t):
     return amp * math.exp(arg)
 
 
-#: ``exp(-50)`` (1.93e-22) rounded up, with room for the rounding of ``exp`` and the sums
+#: ``exp(-50)`` (1.93e-22) rounded up, with room (3.5 %) for the relative rounding of ``exp``,
+#: the products and the sums of normal numbers
 _EXP_M50_UP = 2e-22
 
 
@@ -80,14 +81,17 @@ _EXP_M50_UP = 2e-22
 def _bumps_vanish(tp, b, ch, k0, K, t, F):
     """Whether ``F + (bumps k0 .. k0 + K - 1 at t)`` is ``F`` exactly, without ``exp``.
 
-    True when ``F`` is nonzero, each bump's argument is at most -50 (so its term is at most
+    True when ``|F| >= 2^-960``, each bump's argument is at most -50 (so its term is at most
     ``|amp| exp(-50)``) and the terms' bound ``sum |amp| * 2e-22`` (finite) is at most
     ``|F| 2^-55``. That bound is below half the spacing of the doubles next to ``F`` (for
     ``2^e <= |F| < 2^(e+1)`` the smaller spacing is ``2^(e-53)``, and
-    ``|F| 2^-55 < 2^(e-54)``), so round-to-nearest returns ``F`` itself. Infinite or NaN
-    amplitudes and a zero ``F`` (whose sign a zero term could flip) are never skipped.
+    ``|F| 2^-55 < 2^(e-54)``), so round-to-nearest returns ``F`` itself. The floor on ``|F|``
+    keeps ``|F| 2^-55`` normal: subnormal terms round to multiples of ``2^-1074`` (an
+    absolute error up to ``2^-1075`` each, which near ``|F| = 2^-1020`` could double a term
+    and reach a tie), far below the bound's margin above it. Infinite or NaN amplitudes and
+    a zero or tiny ``F`` are never skipped.
     """
-    if not (F != 0.0):  # zero or NaN
+    if not (abs(F) >= 2.0**-960):  # zero, tiny or NaN
         return False
     s = 0.0
     for k in range(k0, k0 + K):
