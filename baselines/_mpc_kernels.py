@@ -150,6 +150,21 @@ def condense_qp(A_T, B_T, w_T, x_err, u_prev, Np, Nc, qdiag, Rbar, M, free, H, g
             g[q, 2 * ia + 1] = 2.0 * G[ia, 1]
 
 
+@jit_inline
+def _put_psi_row(M, q, j, r, Nc, out, o, row):
+    """Row ``3 j + r`` of QP ``q``'s ``Psi`` into ``out[o, row, :2Nc]``.
+
+    Zeros above the block diagonal.
+    """
+    for i in range(Nc):
+        if j >= i:
+            out[o, row, 2 * i] = M[q, j - i, r, 0]
+            out[o, row, 2 * i + 1] = M[q, j - i, r, 1]
+        else:
+            out[o, row, 2 * i] = 0.0
+            out[o, row, 2 * i + 1] = 0.0
+
+
 @jit
 def psi_from_blocks(M, Nc, Psi):
     """``Psi`` (Q, 3Np, 2Nc) from its blocks ``M`` (Q, Np, 3, 2) (see :func:`condense_qp`)."""
@@ -157,19 +172,12 @@ def psi_from_blocks(M, Nc, Psi):
     for q in range(Q):
         for j in range(Np):
             for r in range(3):
-                row = 3 * j + r
-                for i in range(Nc):
-                    if j >= i:
-                        Psi[q, row, 2 * i] = M[q, j - i, r, 0]
-                        Psi[q, row, 2 * i + 1] = M[q, j - i, r, 1]
-                    else:
-                        Psi[q, row, 2 * i] = 0.0
-                        Psi[q, row, 2 * i + 1] = 0.0
+                _put_psi_row(M, q, j, r, Nc, Psi, q, 3 * j + r)
 
 
 @jit_inline
-def _psi_block_dot(M, q, j, Nc, x, q2):
-    """Rows ``3 j .. 3 j + 2`` of ``Psi`` times ``x[q2, :2Nc]``, each summed as a dense row.
+def _psi_block_dot(M, q, j, Nc, x):
+    """Rows ``3 j .. 3 j + 2`` of ``Psi`` times ``x[:2Nc]``, each summed as a dense row.
 
     The entries of ``Psi`` above the block diagonal are zero; with a finite ``x`` their
     products are zeros that leave a sum started at ``0.0`` unchanged, so they are skipped.
@@ -179,7 +187,7 @@ def _psi_block_dot(M, q, j, Nc, x, q2):
     a1 = 0.0
     a2 = 0.0
     for i in range(min(j + 1, Nc)):
-        u0, u1 = x[q2, 2 * i], x[q2, 2 * i + 1]
+        u0, u1 = x[2 * i], x[2 * i + 1]
         k = j - i
         a0 += M[q, k, 0, 0] * u0
         a0 += M[q, k, 0, 1] * u1
@@ -298,13 +306,8 @@ def daqp_arrays(
                     row = 3 * j + r
                     r1 = nz + row
                     r2 = nz + ny + row
-                    for i in range(Nc):
-                        if j >= i:
-                            v0, v1 = M[q, j - i, r, 0], M[q, j - i, r, 1]
-                        else:
-                            v0, v1 = 0.0, 0.0
-                        A[q, r1, 2 * i], A[q, r1, 2 * i + 1] = v0, v1
-                        A[q, r2, 2 * i], A[q, r2, 2 * i + 1] = v0, v1
+                    _put_psi_row(M, q, j, r, Nc, A, q, r1)
+                    _put_psi_row(M, q, j, r, Nc, A, q, r2)
                     fr = free[q, row]
                     bl[q, ns + r1] = y_lo[q, r] - fr
                     bu[q, ns + r2] = y_hi[q, r] - fr
@@ -335,9 +338,10 @@ def post_solve(
             for a in range(nz):
                 if not math.isfinite(x[q, a]):
                     ok = False
+        xq = x[q]
         for j in range(Np):
             if ok:
-                a0, a1, a2 = _psi_block_dot(M, q, j, Nc, x, q)
+                a0, a1, a2 = _psi_block_dot(M, q, j, Nc, xq)
             else:
                 a0, a1, a2 = 0.0, 0.0, 0.0
             pred[q, 3 * j] = free[q, 3 * j] + a0
@@ -501,10 +505,8 @@ def shortcut_qp(
     """
     nz = Hz.shape[1]
     Np, Nc = M.shape[1], nz // 2
-    xu2 = np.empty((1, nz))
     for q in try_rows:
         xu = np.linalg.solve(Hz[q], -gz[q])
-        xu2[0] = xu
         ok = True
         for a in range(nz):
             ok = ok and abs(xu[a]) <= du_max[a % 2] + tol
@@ -517,7 +519,7 @@ def shortcut_qp(
                 ok = ok and cum >= lo - tol and cum <= hi + tol
         if soft and ok:  # xu is finite here (it passed the increment box)
             for j in range(Np):
-                a0, a1, a2 = _psi_block_dot(M, q, j, Nc, xu2, 0)
+                a0, a1, a2 = _psi_block_dot(M, q, j, Nc, xu)
                 for r, acc in ((0, a0), (1, a1), (2, a2)):
                     fr = free[q, 3 * j + r]
                     ok = ok and acc >= (y_lo[q, r] - fr) - tol

@@ -58,6 +58,12 @@ def _log(logbuf, slot, j, b, x0, x1):
 
 
 @_jit_inline
+def _bump_arg(centre, w, t):
+    """A Gaussian bump's exponent ``-(t - centre)^2 / (2 w^2)`` (GaussianBumps' formula)."""
+    return -((t - centre) ** 2) / (2.0 * w**2)
+
+
+@_jit_inline
 def _bump(amp, centre, w, t):
     """``amp exp(-(t - centre)^2 / (2 w^2))`` (GaussianBumps), no ``exp`` where it is known.
 
@@ -66,7 +72,7 @@ def _bump(amp, centre, w, t):
     ``amp * 0.0``: the same number as evaluating it, signed zeros, infinities and NaN
     included.
     """
-    arg = -((t - centre) ** 2) / (2.0 * w**2)
+    arg = _bump_arg(centre, w, t)
     if arg < -746.0 or (amp == 0.0 and arg <= 0.0):
         return amp * 0.0
     return amp * math.exp(arg)
@@ -95,8 +101,7 @@ def _bumps_vanish(tp, b, ch, k0, K, t, F):
         return False
     s = 0.0
     for k in range(k0, k0 + K):
-        w = tp[b, ch, k, 2]
-        arg = -((t - tp[b, ch, k, 1]) ** 2) / (2.0 * w**2)  # as _bump
+        arg = _bump_arg(tp[b, ch, k, 1], tp[b, ch, k, 2], t)
         if not (arg <= -50.0):  # NaN included
             return False
         s += abs(tp[b, ch, k, 0])
