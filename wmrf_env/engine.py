@@ -40,6 +40,7 @@ from wmrf_env.dynamics import POSE, initial_robot_state
 from wmrf_env.formation import formation_error, formation_to_pose, poses_to_formation, wrap_angle
 from wmrf_env.params import RobotParams
 from wmrf_env.robots import PlantArrays, RobotModel, StepContext, _kernels
+from wmrf_env.robots.plans import RolePlan, role_plan
 from wmrf_env.trajectories import ReferenceSample
 
 
@@ -119,6 +120,8 @@ class FormationEngine:
         )
         self._derived: Derived | None = None
         self._stale: np.ndarray | None = None  # rows of _derived to recompute
+        #: the prepared compiled steps of the two roles (see step_checked), made on demand
+        self._plans: dict[str, tuple[tuple, RolePlan | None]] = {}
 
     # -- episode draws ---------------------------------------------------------------------
     def reset(
@@ -391,6 +394,79 @@ class FormationEngine:
         self._derived = None
         self.stats = StepStats(lstep.u, lstep.F, fu, fF)
         return self.stats
+
+    def step_checked(self, leader_cmd: np.ndarray, follower_cmd: np.ndarray) -> np.ndarray:
+        """:meth:`step`, then the envs whose state is not all finite put back as they were.
+
+        Returns which envs stepped to a finite state (B,) (:meth:`finite_rows`); the others
+        keep their state and time from before the step (:meth:`restore_rows`). With the
+        kernels enabled and built-in robot models, both roles step by their prepared plans
+        (:mod:`wmrf_env.robots.plans`): one kernel call each, the same results.
+        """
+        if _compiled.ENABLED and self.n:
+            finite = self._planned_step(leader_cmd, follower_cmd)
+            if finite is not None:
+                return finite
+        snap = self.snapshot()
+        self.step(leader_cmd, follower_cmd)
+        finite = self.finite_rows()
+        if not finite.all():
+            self.restore_rows(snap, np.nonzero(~finite)[0])
+        return finite
+
+    def _plan(self, role: str, model: RobotModel, plant, dist, shape, offset) -> RolePlan | None:
+        """The role's plan for these objects (kept while :meth:`RolePlan.valid`), or None."""
+        has_offset = offset is not None
+        key, plan = self._plans.get(role, (None, None))
+        if plan is not None and plan.valid(plant, dist, has_offset):
+            return plan
+        if plan is None and key is not None and key[0] is plant and key[1] is dist:
+            if key[2] == has_offset:  # these objects have no plan: not tried at every step
+                return None
+        plan = role_plan(model, plant, dist, shape, self.dt, has_offset)
+        self._plans[role] = ((plant, dist, has_offset), plan)
+        return plan
+
+    def _planned_step(self, leader_cmd, follower_cmd) -> np.ndarray | None:
+        """:meth:`step_checked` by the roles' plans; None (nothing done) where one has none."""
+        B, n = self.B, self.n
+        offset = self.leader_torque_offset
+        lp = self._plan(
+            "leader", self.leader_model, self.leader_plant, self.leader_dist, (B,), offset
+        )
+        fp = self._plan(
+            "follower", self.follower_model, self.follower_plant, self.follower_dist, (B, n), None
+        )
+        if lp is None or fp is None:
+            return None
+        lcmd = np.asarray(leader_cmd, float)
+        fcmd = np.asarray(follower_cmd, float)
+        if lcmd.shape != (B, 2) or fcmd.shape != (B, n, 2):
+            return None
+        ok = np.ones(B, dtype=bool)
+        lstep = lp.run(self.leader, self.leader_aux, lcmd, self.t, offset, ok)
+        fstep = (
+            None
+            if lstep is None
+            else fp.run(self.followers, self.follower_aux, fcmd, self.t, None, ok)
+        )
+        if lstep is None or fstep is None:
+            return None
+        old = (self.t, self.k, self.leader, self.followers, self.leader_aux, self.follower_aux)
+        self.leader, self.leader_aux = lstep.robot, lstep.aux
+        self.followers, self.follower_aux = fstep.robot, fstep.aux
+        self.k = self.k + 1
+        self.t = self.k * self.dt
+        self._derived = None
+        self.stats = StepStats(lstep.u, lstep.F, fstep.u, fstep.F)
+        if not ok.all():  # as restore_rows from a snapshot taken before the step
+            rows = np.nonzero(~ok)[0]
+            t, k, leader, followers, laux, faux = old
+            self.t[rows], self.k[rows] = t[rows], k[rows]
+            self.leader[rows], self.followers[rows] = leader[rows], followers[rows]
+            for cur, prev in zip((*self.leader_aux, *self.follower_aux), (*laux, *faux)):
+                cur[rows] = prev[rows]
+        return ok
 
     def leader_estimate(self) -> np.ndarray:
         """The leader model's own disturbance estimate (B, 2) N (zeros without one)."""

@@ -130,13 +130,9 @@ class FormationTask:
             self.clipped = np.any(a != actions, axis=-1)
             lcmd = self.lscale.to_physical(a[:, 0])
             fcmd = self.fscale.to_physical(a[:, 1:])
-        snap = self.engine.snapshot()
-        self.engine.step(lcmd, fcmd)
+        finite = self.engine.step_checked(lcmd, fcmd)
         self.prev_action = a
         self.steps += 1
-        finite = self.engine.finite_rows()
-        if not finite.all():
-            self.engine.restore_rows(snap, np.nonzero(~finite)[0])
         if self.link is not None:  # a restored (non-finite) row did not step: nothing sent
             ok = np.flatnonzero(finite)
             if ok.size:

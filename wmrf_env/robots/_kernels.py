@@ -472,3 +472,107 @@ def errors_kernel(leader, followers, ref_pose, slots, d, e, X, fe):
             fe[b, i, 0] = X[b, i, 0] - slots[i, 0]
             fe[b, i, 1] = wrap(X[b, i, 1] - slots[i, 1])
             fe[b, i, 2] = wrap(X[b, i, 2] - slots[i, 2])
+
+
+#: robot kinds of :func:`role_step_kernel`
+ROLE_TORQUE, ROLE_VELOCITY, ROLE_KINEMATIC = 0, 1, 2
+
+
+@_jit
+def _finite_rows(a, per, ok):
+    """``ok[m // per] &= all(isfinite(a[m]))`` for the rows of ``a`` (M, k)."""
+    for m in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            if not math.isfinite(a[m, c]):
+                ok[m // per] = False
+
+
+@_jit
+def role_step_kernel(
+    rint, T, robot, cmd, E, F_hat, z_d, vd_prev, t, d, P, scale, coul, visc, offset, alim,
+    gains, fpars, ipars, F_time, leaves, tp, inp, state, logbuf, logidx,
+    o_robot, o_E, o_F_hat, o_z_d, o_vd_prev, o_u, o_F, ok,
+):  # fmt: skip
+    """One env step of M robots of one role, the robot model's step in one call.
+
+    ``rint``: kind (``ROLE_*``), rows per env ``per`` (env ``m // per`` owns row m; ``t`` has
+    one time per env), has offset, has scale, has Coulomb/viscous. Inputs (M rows): ``robot``
+    (6), ``cmd`` (2), the velocity-tracked robot's carried ``E``, ``F_hat``, ``z_d``,
+    ``vd_prev`` (2 each); the plant's ``d`` and inertia diagonal ``P``, the disturbance's
+    batch ``scale`` and Coulomb/viscous coefficients, the leader's torque ``offset``, the
+    actuator limit ``alim`` (2 each; inf where none). ``fpars``, ``ipars``, ``gains``,
+    ``F_time``, ``leaves``, ``tp`` are those of :func:`torque_hold_kernel` (torque) or
+    :func:`leader_period_kernel` (velocity-tracked), whose packed ``inp`` and ``state``
+    this kernel fills; ``logbuf`` (2, n, M, 2) gets the velocity-tracked robot's applied
+    torque and disturbance (``logidx`` sends ``u`` and ``F_bar`` there). Outputs: the
+    new state (``o_*``), the mean applied input ``o_u`` and disturbance ``o_F`` over the
+    step (the robot models' ``RobotStep.u``, ``RobotStep.F``), and ``ok[env] &= finite``
+    over everything carried. Returns False, writing nothing, when an input state of a
+    torque-level robot is not finite (its model then takes the numpy loop).
+    """
+    kind, per, has_off, has_scale, has_cv = rint[0], rint[1], rint[2], rint[3], rint[4]
+    M = robot.shape[0]
+    if kind != ROLE_KINEMATIC:
+        for m in range(M):
+            for c in range(6):
+                if not math.isfinite(robot[m, c]):
+                    return False
+    if kind == ROLE_TORQUE:  # TorqueRobot.step, hold_torque's packed inputs
+        for m in range(M):
+            for c in range(2):
+                u = cmd[m, c] + offset[m, c] if has_off else cmd[m, c]
+                u = _clip(u, -alim[m, c], alim[m, c])
+                o_u[m, c] = u
+                inp[m, c] = u
+            inp[m, 2], inp[m, 3], inp[m, 4], inp[m, 5] = d[m], P[m, 0], P[m, 1], t[m // per]
+            inp[m, 7] = scale[m] if has_scale else 1.0
+            for c in range(2):
+                inp[m, 8 + c] = coul[m, c] if has_cv else 0.0
+                inp[m, 10 + c] = visc[m, c] if has_cv else 0.0
+            for c in range(6):
+                o_robot[m, c] = robot[m, c]
+        torque_hold_kernel(o_robot, inp, fpars, ipars, F_time, leaves, tp, o_F)
+    elif kind == ROLE_VELOCITY:  # VelocityTrackedRobot.step, _compiled_period's packing
+        n = ipars[0]
+        for m in range(M):
+            for c in range(6):
+                state[m, c] = robot[m, c]
+            for c in range(2):
+                state[m, 6 + c], state[m, 8 + c] = E[m, c], F_hat[m, c]
+                inp[m, c], inp[m, 2 + c] = z_d[m, c], vd_prev[m, c]
+                inp[m, 4 + c] = (cmd[m, c] - vd_prev[m, c]) / T  # eq. (20)
+                inp[m, 6 + c] = offset[m, c] if has_off else 0.0
+                inp[m, 8 + c] = alim[m, c]
+                inp[m, 11 + c] = P[m, c]
+                inp[m, 15 + c] = coul[m, c] if has_cv else 0.0
+                inp[m, 17 + c] = visc[m, c] if has_cv else 0.0
+            inp[m, 10], inp[m, 13] = d[m], t[m // per]
+            inp[m, 14] = scale[m] if has_scale else 1.0
+        leader_period_kernel(state, inp, gains, fpars, ipars, F_time, leaves, tp, logbuf, logidx)
+        for m in range(M):
+            for c in range(6):
+                o_robot[m, c] = state[m, c]
+            for c in range(2):
+                o_E[m, c], o_F_hat[m, c] = state[m, 6 + c], state[m, 8 + c]
+                p, slope = vd_prev[m, c], inp[m, 4 + c]
+                o_z_d[m, c] = z_d[m, c] + p * T + 0.5 * slope * T * T
+                o_vd_prev[m, c] = cmd[m, c]
+                # the means over the inner steps: np.add.reduce's sum, then the division
+                su, sf = logbuf[0, 0, m, c], logbuf[1, 0, m, c]
+                for j in range(1, n):
+                    su += logbuf[0, j, m, c]
+                    sf += logbuf[1, j, m, c]
+                o_u[m, c], o_F[m, c] = su / n, sf / n
+        _finite_rows(o_E, per, ok)
+        _finite_rows(o_F_hat, per, ok)
+        _finite_rows(o_z_d, per, ok)
+        _finite_rows(o_vd_prev, per, ok)
+    else:  # KinematicRobot.step
+        for m in range(M):
+            for c in range(6):
+                o_robot[m, c] = robot[m, c]
+        kinematic_robot_kernel(o_robot, cmd, fpars[0], d, ipars[0])
+        for m in range(M):
+            o_u[m, 0] = o_u[m, 1] = o_F[m, 0] = o_F[m, 1] = 0.0
+    _finite_rows(o_robot, per, ok)
+    return True
