@@ -122,9 +122,9 @@ def test_plans_follow_what_changes_between_steps(monkeypatch):
         if k == 8:
             eng.leader_dist.scale[:] = [0.5, 2.0]
         if k == 12:
-            bumps = eng.leader_dist.inner.terms[-2]
-            bumps.amp.flags.writeable = True  # no longer frozen: compared by value
-            bumps.amp[0] = 40.0
+            const = eng.leader_dist.inner.terms[0]
+            const.value.flags.writeable = True  # no longer frozen: compared by value
+            const.value[0] = [4.0, -3.0]
         if k == 16:  # a reset of env 1 alone: its rows of the frozen arrays are new arrays
             env.task.reset_rows([np.random.default_rng(5)], [1])
         if k == 18:  # a new friction array alone (as assign_rows sets a frozen one)

@@ -122,6 +122,7 @@ class FormationEngine:
         self._stale: np.ndarray | None = None  # rows of _derived to recompute
         #: the prepared compiled steps of the two roles (see step_checked), made on demand
         self._plans: dict[str, tuple[tuple, RolePlan | None]] = {}
+        self._d_rows: tuple[tuple, np.ndarray | None] = ((), None)  # see _shared_d
 
     # -- episode draws ---------------------------------------------------------------------
     def reset(
@@ -320,7 +321,7 @@ class FormationEngine:
             e, X = np.empty((m, 3)), np.empty((m, self.n, 3))
             fe = np.empty((m, self.n, 3))
             if isinstance(p, RobotParams):
-                d = np.full(m, p.d)
+                d = self._shared_d(p, m)
             else:
                 d = p.d if full else p.d[rows]
             _kernels.errors_kernel(
@@ -335,6 +336,15 @@ class FormationEngine:
             X = poses_to_formation(leader[:, None, POSE], followers[..., POSE], d_l)
             fe = formation_error(X, self.slots[None])
         return Derived(ref, ahead, e, X, fe)
+
+    def _shared_d(self, p: RobotParams, m: int) -> np.ndarray:
+        """``np.full(m, p.d)`` read-only, made once per (plant, m) (the errors kernel reads it)."""
+        key, d = self._d_rows
+        if key != (id(p), m) or d is None:
+            d = np.full(m, p.d)
+            d.flags.writeable = False
+            self._d_rows = ((id(p), m), d)
+        return d
 
     def leader_error(self) -> np.ndarray:
         """``q_l - q_r`` in the world frame, theta wrapped: (B, 3)."""

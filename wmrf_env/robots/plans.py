@@ -29,8 +29,8 @@ from wmrf_env.robots.base import Plant, RobotStep
 from wmrf_env.robots.kinematic import KinematicRobot
 from wmrf_env.robots.torque import TorqueRobot
 from wmrf_env.robots.velocity_loop import (
+    _frozen,
     _leaf_fields,
-    _unchanged,
     _values,
     compile_disturbance,
     inner_steps,
@@ -61,7 +61,7 @@ class _Packed(NamedTuple):
     F_time: np.ndarray
     leaves: np.ndarray
     tp: np.ndarray
-    leaf_check: tuple | None  # _unchanged's (fields, held, values) for the packed leaves
+    leaf_check: tuple | None  # (fields, held, values, frozen) of the packed leaves
     scale: np.ndarray | None
     coul: np.ndarray | None
     visc: np.ndarray | None
@@ -79,7 +79,7 @@ def _pack(dist: Disturbance, shape: tuple[int, ...], n: int, checks: list) -> tu
     if parts.terms is not None and not isinstance(parts.source, (PaperDisturbance, NoDisturbance)):
         fields = _leaf_fields(parts.terms)
         held = tuple(getattr(leaf, f) for leaf, f in fields)
-        leaf_check = (fields, held, tuple(map(_values, held)))
+        leaf_check = (fields, held, tuple(map(_values, held)), tuple(map(_frozen, held)))
     scale = coul = visc = None
     if parts.scale is not None:  # compile_disturbance took dist.scale
         scale = _source(dist, "scale", parts.scale, shape, 1, checks)
@@ -169,7 +169,7 @@ class RolePlan:
             if getattr(owner, name) is not held:
                 return False
         lc = self.leaf_check
-        return lc is None or _unchanged(*lc)
+        return lc is None or _leaves_unchanged(*lc)
 
     def run(
         self,
@@ -208,6 +208,21 @@ class RolePlan:
             return None
         new_aux = type(aux)(*new) if velocity else aux
         return RobotStep(o_robot, new_aux, o_u, o_F)
+
+
+def _leaves_unchanged(fields: list, held: tuple, values: tuple, frozen: tuple) -> bool:
+    """:func:`~wmrf_env.robots.velocity_loop._unchanged`, ownership known from the packing.
+
+    An array that owned its data still does: a field that still holds a read-only array
+    packed as frozen is unchanged; any other is compared by value.
+    """
+    for (leaf, name), ref, val, fz in zip(fields, held, values, frozen):
+        a = getattr(leaf, name)
+        if a is ref and fz and not a.flags.writeable:
+            continue
+        if _values(a) != val:
+            return False
+    return True
 
 
 def _plant_sources(plant: Plant, shape: tuple[int, ...], checks: list):
