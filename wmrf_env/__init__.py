@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import gymnasium
 
-__version__ = "0.7.2"
+__version__ = "0.7.3"
 
 #: episode length of the ``...Short-v2`` ids (s)
 SHORT_EPISODE_SECONDS = 5.0

@@ -474,7 +474,7 @@ def errors_kernel(leader, followers, ref_pose, slots, d, e, X, fe):
             fe[b, i, 2] = wrap(X[b, i, 2] - slots[i, 2])
 
 
-#: robot kinds of :func:`role_step_kernel`
+#: robot kinds of :func:`role_pack_kernel`
 ROLE_TORQUE, ROLE_VELOCITY, ROLE_KINEMATIC = 0, 1, 2
 
 
@@ -488,27 +488,23 @@ def _finite_rows(a, per, ok):
 
 
 @_jit
-def role_step_kernel(
+def role_pack_kernel(
     rint, T, robot, cmd, E, F_hat, z_d, vd_prev, t, d, P, scale, coul, visc, offset, alim,
-    gains, fpars, ipars, F_time, leaves, tp, inp, state, logbuf, logidx,
-    o_robot, o_E, o_F_hat, o_z_d, o_vd_prev, o_u, o_F, ok,
+    inp, state, o_robot, o_u,
 ):  # fmt: skip
-    """One env step of M robots of one role, the robot model's step in one call.
+    """The inputs of one role's model kernel for an env step of its M robots.
 
-    ``rint``: kind (``ROLE_*``), rows per env ``per`` (env ``m // per`` owns row m; ``t`` has
-    one time per env), has offset, has scale, has Coulomb/viscous. Inputs (M rows): ``robot``
-    (6), ``cmd`` (2), the velocity-tracked robot's carried ``E``, ``F_hat``, ``z_d``,
-    ``vd_prev`` (2 each); the plant's ``d`` and inertia diagonal ``P``, the disturbance's
-    batch ``scale`` and Coulomb/viscous coefficients, the leader's torque ``offset``, the
-    actuator limit ``alim`` (2 each; inf where none). ``fpars``, ``ipars``, ``gains``,
-    ``F_time``, ``leaves``, ``tp`` are those of :func:`torque_hold_kernel` (torque) or
-    :func:`leader_period_kernel` (velocity-tracked), whose packed ``inp`` and ``state``
-    this kernel fills; ``logbuf`` (2, n, M, 2) gets the velocity-tracked robot's applied
-    torque and disturbance (``logidx`` sends ``u`` and ``F_bar`` there). Outputs: the
-    new state (``o_*``), the mean applied input ``o_u`` and disturbance ``o_F`` over the
-    step (the robot models' ``RobotStep.u``, ``RobotStep.F``), and ``ok[env] &= finite``
-    over everything carried. Returns False, writing nothing, when an input state of a
-    torque-level robot is not finite (its model then takes the numpy loop).
+    ``rint``: kind (``ROLE_*``), robots per env ``per`` (row m belongs to env ``m // per``;
+    ``t`` has one start time per env), has offset, has scale, has Coulomb/viscous. Inputs
+    (M rows): ``robot`` (6), ``cmd`` (2), the velocity-tracked robot's carried ``E``,
+    ``F_hat``, ``z_d``, ``vd_prev``; the plant's ``d`` and inertia diagonal ``P``, the
+    disturbance's batch ``scale`` and Coulomb/viscous coefficients, the leader's torque
+    ``offset`` and the actuator limit ``alim`` (inf where none). Fills the packed ``inp``
+    of :func:`torque_hold_kernel` (torque: with the clipped torque, also in ``o_u``, and
+    ``o_robot`` the state to step) or ``state`` and ``inp`` of
+    :func:`leader_period_kernel` (velocity-tracked), or copies ``robot`` to ``o_robot``
+    (kinematic). Returns False, writing nothing, when an input state of a torque-level
+    robot is not finite (its model then takes the numpy loop).
     """
     kind, per, has_off, has_scale, has_cv = rint[0], rint[1], rint[2], rint[3], rint[4]
     M = robot.shape[0]
@@ -531,9 +527,7 @@ def role_step_kernel(
                 inp[m, 10 + c] = visc[m, c] if has_cv else 0.0
             for c in range(6):
                 o_robot[m, c] = robot[m, c]
-        torque_hold_kernel(o_robot, inp, fpars, ipars, F_time, leaves, tp, o_F)
     elif kind == ROLE_VELOCITY:  # VelocityTrackedRobot.step, _compiled_period's packing
-        n = ipars[0]
         for m in range(M):
             for c in range(6):
                 state[m, c] = robot[m, c]
@@ -548,7 +542,30 @@ def role_step_kernel(
                 inp[m, 17 + c] = visc[m, c] if has_cv else 0.0
             inp[m, 10], inp[m, 13] = d[m], t[m // per]
             inp[m, 14] = scale[m] if has_scale else 1.0
-        leader_period_kernel(state, inp, gains, fpars, ipars, F_time, leaves, tp, logbuf, logidx)
+    else:  # KinematicRobot.step
+        for m in range(M):
+            for c in range(6):
+                o_robot[m, c] = robot[m, c]
+    return True
+
+
+@_jit
+def role_finish_kernel(
+    rint, T, cmd, z_d, vd_prev, inp, state, logbuf, o_robot, o_E, o_F_hat, o_z_d, o_vd_prev,
+    o_u, o_F, ok,
+):  # fmt: skip
+    """The rest of the step after the model kernel (see :func:`role_pack_kernel`).
+
+    Velocity-tracked: the new state from ``state``, ``z_d`` at the step's end, the command
+    as ``vd_prev``, and the means of the applied torque and the disturbance over the inner
+    steps from ``logbuf`` (2, n, M, 2) (np.add.reduce's sum, then the division);
+    kinematic: zero input and disturbance. Then ``ok[env] &= finite`` over everything the
+    robots carry.
+    """
+    kind, per = rint[0], rint[1]
+    M = o_robot.shape[0]
+    if kind == ROLE_VELOCITY:
+        n = logbuf.shape[1]
         for m in range(M):
             for c in range(6):
                 o_robot[m, c] = state[m, c]
@@ -557,7 +574,6 @@ def role_step_kernel(
                 p, slope = vd_prev[m, c], inp[m, 4 + c]
                 o_z_d[m, c] = z_d[m, c] + p * T + 0.5 * slope * T * T
                 o_vd_prev[m, c] = cmd[m, c]
-                # the means over the inner steps: np.add.reduce's sum, then the division
                 su, sf = logbuf[0, 0, m, c], logbuf[1, 0, m, c]
                 for j in range(1, n):
                     su += logbuf[0, j, m, c]
@@ -567,12 +583,7 @@ def role_step_kernel(
         _finite_rows(o_F_hat, per, ok)
         _finite_rows(o_z_d, per, ok)
         _finite_rows(o_vd_prev, per, ok)
-    else:  # KinematicRobot.step
-        for m in range(M):
-            for c in range(6):
-                o_robot[m, c] = robot[m, c]
-        kinematic_robot_kernel(o_robot, cmd, fpars[0], d, ipars[0])
+    elif kind == ROLE_KINEMATIC:
         for m in range(M):
             o_u[m, 0] = o_u[m, 1] = o_F[m, 0] = o_F[m, 1] = 0.0
     _finite_rows(o_robot, per, ok)
-    return True

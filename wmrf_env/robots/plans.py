@@ -1,13 +1,15 @@
-"""Prepared compiled steps of the built-in robot models: one kernel call per role and step.
+"""Prepared compiled steps of the built-in robot models: three kernel calls per role and step.
 
 A model's ``step`` packs its kernel's inputs anew at every call (a few dozen small numpy
 operations around a kernel of a few microseconds at B = 1). A :class:`RolePlan` packs what
 stays fixed over an episode once (the disturbance's parameter arrays, the kernel's scalar
 parameters, the constant plant and limit columns) and keeps references to the arrays that
 may change in place between steps (per-robot plant arrays, a disturbance's batch scale and
-friction coefficients), which :func:`~wmrf_env.robots._kernels.role_step_kernel` reads at
-every call. It runs the same kernels on the same values as the model's ``step``, so the
-results are the same to the bit (``tests/test_kernels.py``).
+friction coefficients). At each step :func:`~wmrf_env.robots._kernels.role_pack_kernel`
+fills the model kernel's inputs from them, the model's own kernel runs, and
+:func:`~wmrf_env.robots._kernels.role_finish_kernel` unpacks its results, the step means
+and the finiteness check. The same kernels run on the same values as in the model's
+``step``, so the results are the same to the bit (``tests/test_plans.py``).
 
 A plan holds for the plant, disturbance and batch shape it was made for while the objects
 it read are still in place: :meth:`RolePlan.valid` checks their identities and, for the
@@ -93,9 +95,10 @@ def _pack(dist: Disturbance, shape: tuple[int, ...], n: int, checks: list) -> tu
 def _source(owner: Any, name: str, value: Any, shape: tuple[int, ...], w: int, checks: list):
     """``value`` as a (M,) or (M, w) float64 array the kernel reads at every call.
 
-    A float64 C-contiguous array of the batch shape is used in place (a view: changes made
-    in place reach the kernel) and the attribute is checked to still hold it. An immutable
-    value (a Python float, a read-only array owning its data) is broadcast once. Anything
+    A writeable float64 C-contiguous array of the batch shape is used in place (a view:
+    changes made in place reach the kernel) and the attribute is checked to still hold it.
+    An immutable value (a Python float, a read-only array owning its data) is copied once,
+    broadcast (the kernels then see writeable arrays only: one compiled signature). Anything
     else raises :class:`NoPlan`.
     """
     full = shape + ((w,) if w > 1 else ())
@@ -104,11 +107,13 @@ def _source(owner: Any, name: str, value: Any, shape: tuple[int, ...], w: int, c
     if isinstance(value, np.ndarray):
         if owner is not None:
             checks.append((owner, name, value))
-        if value.dtype == np.float64 and value.shape == full and value.flags.c_contiguous:
-            return value.reshape(rows)
-        if value.flags.writeable or not value.flags.owndata:
+        if value.flags.writeable:
+            if value.dtype == np.float64 and value.shape == full and value.flags.c_contiguous:
+                return value.reshape(rows)
             raise NoPlan(f"{name} of shape {value.shape}")
-        return np.array(np.broadcast_to(value, full), dtype=float).reshape(rows)
+        if not value.flags.owndata:
+            raise NoPlan(f"{name}: a read-only view")
+        return np.array(np.broadcast_to(value, full), dtype=float, order="C").reshape(rows)
     if type(value) is float:
         return np.full(rows, value)
     raise NoPlan(f"{name} of type {type(value).__name__}")
@@ -160,6 +165,7 @@ class RolePlan:
         self.inp = np.empty((M, width)) if width else _NONE2
         self.state = np.empty((M, 10)) if kind == _kernels.ROLE_VELOCITY else _NONE2
         self.logbuf, self.logidx = logbuf, logidx
+        self.substeps = int(ipars[0])  # the kinematic kernel's substeps (an int, as its callers')
 
     def valid(self, plant: Plant, dist: Disturbance, has_offset: bool) -> bool:
         """Whether this plan still holds for a step with these inputs."""
@@ -191,23 +197,42 @@ class RolePlan:
         o_u, o_F = np.empty(shape + (2,)), np.empty(shape + (2,))
         velocity = self.kind == _kernels.ROLE_VELOCITY
         if velocity:
-            E, F_hat, z_d, vd_prev = (a.reshape(M, 2) for a in aux)
+            E, F_hat, z_d, vd_prev = (_c(a).reshape(M, 2) for a in aux)
             new = tuple(np.empty(shape + (2,)) for _ in range(4))
             outs = tuple(a.reshape(M, 2) for a in new)
         else:
             E = F_hat = z_d = vd_prev = _NONE2
             outs = (_NONE2,) * 4
-        done = _kernels.role_step_kernel(
-            self.rint, self.T, robot.reshape(M, 6), np.ascontiguousarray(command).reshape(M, 2),
-            E, F_hat, z_d, vd_prev, t, *self.args,
-            _NONE2 if offset is None else offset.reshape(M, 2), self.alim, *self.kpars,
-            self.inp, self.state, self.logbuf, self.logidx,
-            o_robot.reshape(M, 6), *outs, o_u.reshape(M, 2), o_F.reshape(M, 2), ok,
-        )  # fmt: skip
-        if not done:
+        r2, c2 = _c(robot).reshape(M, 6), _c(command).reshape(M, 2)
+        o_r2, o_u2, o_F2 = o_robot.reshape(M, 6), o_u.reshape(M, 2), o_F.reshape(M, 2)
+        off = _NONE2 if offset is None else offset.reshape(M, 2)
+        if not _kernels.role_pack_kernel(
+            self.rint, self.T, r2, c2, E, F_hat, z_d, vd_prev, t, *self.args, off, self.alim,
+            self.inp, self.state, o_r2, o_u2,
+        ):  # fmt: skip
             return None
+        gains, fpars, ipars, F_time, leaves, tp = self.kpars
+        kind = self.kind
+        if kind == _kernels.ROLE_TORQUE:
+            _kernels.torque_hold_kernel(o_r2, self.inp, fpars, ipars, F_time, leaves, tp, o_F2)
+        elif kind == _kernels.ROLE_VELOCITY:
+            _kernels.leader_period_kernel(
+                self.state, self.inp, gains, fpars, ipars, F_time, leaves, tp,
+                self.logbuf, self.logidx,
+            )  # fmt: skip
+        else:
+            _kernels.kinematic_robot_kernel(o_r2, c2, self.T, self.args[0], self.substeps)
+        _kernels.role_finish_kernel(
+            self.rint, self.T, c2, z_d, vd_prev, self.inp, self.state, self.logbuf, o_r2,
+            *outs, o_u2, o_F2, ok,
+        )  # fmt: skip
         new_aux = type(aux)(*new) if velocity else aux
         return RobotStep(o_robot, new_aux, o_u, o_F)
+
+
+def _c(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (one compiled signature for every input layout)."""
+    return np.ascontiguousarray(a, dtype=float)
 
 
 def _leaves_unchanged(fields: list, held: tuple, values: tuple, frozen: tuple) -> bool:
@@ -235,7 +260,7 @@ def _plant_sources(plant: Plant, shape: tuple[int, ...], checks: list):
 def _limit(limit, shape: tuple[int, ...]) -> np.ndarray:
     """A (2,) limit (None: none) as the kernel's (M, 2) rows (inf where none)."""
     lim = np.full(2, np.inf) if limit is None else np.asarray(limit, dtype=float)
-    return np.array(np.broadcast_to(lim, (math.prod(shape), 2)))
+    return np.array(np.broadcast_to(lim, (math.prod(shape), 2)), order="C")
 
 
 def torque_plan(model, plant: Plant, dist: Disturbance, shape, dt: float, has_offset: bool):
