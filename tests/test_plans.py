@@ -162,3 +162,44 @@ def test_only_the_built_in_models_and_compiled_disturbances_get_plans():
     assert role_plan(model, p, _Unknown(), (2,), 0.1, False) is None  # numpy evaluates it
     scale = np.ones(3)  # a writeable array of another shape than the batch: not planned
     assert role_plan(model, p, ScaledDisturbance(dist, scale), (2,), 0.1, False) is None
+
+
+def test_copied_arrays_are_compared_and_overflowing_sums_take_the_numpy_loop(monkeypatch):
+    """A frozen friction array the plan copied, made writeable and changed in place, acts at
+    the next step; a finite state whose sum overflows takes the models' numpy loop (their
+    rule), as without plans; a torque offset set by hand in another (broadcast) shape too."""
+
+    def change(k, env):
+        eng = env.task.engine
+        if k == 3:
+            cv = eng.leader_dist.inner.terms[-1]
+            assert not cv.coulomb.flags.writeable  # frozen: the plan holds a copy
+            cv.coulomb.flags.writeable = True
+            cv.coulomb[:] = 7.0
+        if k == 6:
+            eng.leader[1, 0] = eng.leader[1, 1] = 1e308  # finite, the sum is not
+        if k == 8:
+            eng.leader_torque_offset = np.array([1.0, -2.0])  # (2,) for B = 2
+
+    kw = dict(preset="realistic", leader_action="torque")
+    with np.errstate(over="ignore", invalid="ignore"):
+        generic, _ = _rollout(monkeypatch, kw, 2, 12, planned=False, hook=change)
+        planned, plans = _rollout(monkeypatch, kw, 2, 12, planned=True, hook=change)
+    assert _same(planned, generic)
+
+
+def test_the_shared_plant_rows_follow_a_new_plant_object():
+    """The errors kernel's d rows are made again for another RobotParams (held, so a new
+    object cannot take the old one's id): the formation states are those of formation.py."""
+    from wmrf_env.formation import poses_to_formation
+
+    env = FormationVectorEnv(2, config=make_config(preset="random"))
+    env.reset(seed=0)
+    eng = env.task.engine
+    for i in range(12):
+        eng.leader_plant = RobotParams(d=0.05 + 0.01 * i)
+        eng._derived = None
+        want = poses_to_formation(
+            eng.leader[:, None, :3], eng.followers[..., :3], eng.leader_plant.d
+        )
+        np.testing.assert_allclose(eng.formation(), want, rtol=0, atol=1e-12)

@@ -122,7 +122,7 @@ class FormationEngine:
         self._stale: np.ndarray | None = None  # rows of _derived to recompute
         #: the prepared compiled steps of the two roles (see step_checked), made on demand
         self._plans: dict[str, tuple[tuple, RolePlan | None]] = {}
-        self._d_rows: tuple[tuple, np.ndarray | None] = ((), None)  # see _shared_d
+        self._d_rows: tuple[RobotParams | None, int, np.ndarray | None] = (None, 0, None)
 
     # -- episode draws ---------------------------------------------------------------------
     def reset(
@@ -339,11 +339,11 @@ class FormationEngine:
 
     def _shared_d(self, p: RobotParams, m: int) -> np.ndarray:
         """``np.full(m, p.d)`` read-only, made once per (plant, m) (the errors kernel reads it)."""
-        key, d = self._d_rows
-        if key != (id(p), m) or d is None:
+        held, rows, d = self._d_rows
+        if held is not p or rows != m or d is None:
             d = np.full(m, p.d)
             d.flags.writeable = False
-            self._d_rows = ((id(p), m), d)
+            self._d_rows = (p, m, d)  # the plant held: its id cannot pass to another
         return d
 
     def leader_error(self) -> np.ndarray:
@@ -428,13 +428,14 @@ class FormationEngine:
         """The role's plan for these objects (kept while :meth:`RolePlan.valid`), or None."""
         has_offset = offset is not None
         key, plan = self._plans.get(role, (None, None))
-        if plan is not None and plan.valid(plant, dist, has_offset):
+        if plan is not None and plan.valid(model, plant, dist, shape, has_offset):
             return plan
-        if plan is None and key is not None and key[0] is plant and key[1] is dist:
-            if key[2] == has_offset:  # these objects have no plan: not tried at every step
-                return None
+        now = (model, plant, dist, shape, has_offset)
+        same = key is not None and all(a is b for a, b in zip(key[:3], now)) and key[3:] == now[3:]
+        if plan is None and same:
+            return None  # these objects have no plan: not tried again at every step
         plan = role_plan(model, plant, dist, shape, self.dt, has_offset)
-        self._plans[role] = ((plant, dist, has_offset), plan)
+        self._plans[role] = (now, plan)
         return plan
 
     def _planned_step(self, leader_cmd, follower_cmd) -> np.ndarray | None:
@@ -452,6 +453,8 @@ class FormationEngine:
         lcmd = np.asarray(leader_cmd, float)
         fcmd = np.asarray(follower_cmd, float)
         if lcmd.shape != (B, 2) or fcmd.shape != (B, n, 2):
+            return None
+        if offset is not None and offset.shape != (B, 2):  # set by hand: the models broadcast it
             return None
         ok = np.ones(B, dtype=bool)
         lstep = lp.run(self.leader, self.leader_aux, lcmd, self.t, offset, ok)

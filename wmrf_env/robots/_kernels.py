@@ -503,16 +503,11 @@ def role_pack_kernel(
     of :func:`torque_hold_kernel` (torque: with the clipped torque, also in ``o_u``, and
     ``o_robot`` the state to step) or ``state`` and ``inp`` of
     :func:`leader_period_kernel` (velocity-tracked), or copies ``robot`` to ``o_robot``
-    (kinematic). Returns False, writing nothing, when an input state of a torque-level
-    robot is not finite (its model then takes the numpy loop).
+    (kinematic). The caller sends a torque-level robot with a non-finite state to its
+    model's numpy loop instead (as the models do).
     """
     kind, per, has_off, has_scale, has_cv = rint[0], rint[1], rint[2], rint[3], rint[4]
     M = robot.shape[0]
-    if kind != ROLE_KINEMATIC:
-        for m in range(M):
-            for c in range(6):
-                if not math.isfinite(robot[m, c]):
-                    return False
     if kind == ROLE_TORQUE:  # TorqueRobot.step, hold_torque's packed inputs
         for m in range(M):
             for c in range(2):
@@ -546,7 +541,6 @@ def role_pack_kernel(
         for m in range(M):
             for c in range(6):
                 o_robot[m, c] = robot[m, c]
-    return True
 
 
 @_jit

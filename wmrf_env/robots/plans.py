@@ -96,23 +96,25 @@ def _source(owner: Any, name: str, value: Any, shape: tuple[int, ...], w: int, c
     """``value`` as a (M,) or (M, w) float64 array the kernel reads at every call.
 
     A writeable float64 C-contiguous array of the batch shape is used in place (a view:
-    changes made in place reach the kernel) and the attribute is checked to still hold it.
-    An immutable value (a Python float, a read-only array owning its data) is copied once,
-    broadcast (the kernels then see writeable arrays only: one compiled signature). Anything
-    else raises :class:`NoPlan`.
+    changes made in place reach the kernel). A Python float or a read-only array owning its
+    data is copied once, broadcast (the kernels then see writeable arrays only: one compiled
+    signature); a copied array's values are compared at every step (it may be made
+    writeable and changed). Anything else raises :class:`NoPlan`. ``checks`` gets
+    ``(owner, name, array, values)``: the attribute must still hold the array (``owner``
+    None: nothing to look up), with those values (None: not compared).
     """
     full = shape + ((w,) if w > 1 else ())
     M = math.prod(shape)
     rows = (M, w) if w > 1 else (M,)
     if isinstance(value, np.ndarray):
-        if owner is not None:
-            checks.append((owner, name, value))
         if value.flags.writeable:
             if value.dtype == np.float64 and value.shape == full and value.flags.c_contiguous:
+                checks.append((owner, name, value, None))
                 return value.reshape(rows)
             raise NoPlan(f"{name} of shape {value.shape}")
         if not value.flags.owndata:
             raise NoPlan(f"{name}: a read-only view")
+        checks.append((owner, name, value, _values(value)))
         return np.array(np.broadcast_to(value, full), dtype=float, order="C").reshape(rows)
     if type(value) is float:
         return np.full(rows, value)
@@ -125,6 +127,7 @@ class RolePlan:
     def __init__(
         self,
         kind: int,
+        model,
         plant: Plant,
         dist: Disturbance,
         shape: tuple[int, ...],
@@ -143,7 +146,7 @@ class RolePlan:
         logbuf: np.ndarray = _NO_LOGBUF,
         logidx: np.ndarray = _NO_LOGIDX,
     ) -> None:
-        self.kind, self.plant, self.dist, self.shape = kind, plant, dist, shape
+        self.kind, self.model, self.plant, self.dist, self.shape = kind, model, plant, dist, shape
         self.has_offset = has_offset
         M = self.M = math.prod(shape)
         self.T = float(T)
@@ -167,12 +170,20 @@ class RolePlan:
         self.logbuf, self.logidx = logbuf, logidx
         self.substeps = int(ipars[0])  # the kinematic kernel's substeps (an int, as its callers')
 
-    def valid(self, plant: Plant, dist: Disturbance, has_offset: bool) -> bool:
+    def valid(self, model, plant: Plant, dist: Disturbance, shape, has_offset: bool) -> bool:
         """Whether this plan still holds for a step with these inputs."""
-        if plant is not self.plant or dist is not self.dist or has_offset != self.has_offset:
+        if (
+            model is not self.model
+            or plant is not self.plant
+            or dist is not self.dist
+            or shape != self.shape
+            or has_offset != self.has_offset
+        ):
             return False
-        for owner, name, held in self.checks:
-            if getattr(owner, name) is not held:
+        for owner, name, held, values in self.checks:
+            if owner is not None and getattr(owner, name) is not held:
+                return False
+            if values is not None and _values(held) != values:
                 return False
         lc = self.leaf_check
         return lc is None or _leaves_unchanged(*lc)
@@ -190,7 +201,8 @@ class RolePlan:
 
         ``t`` holds one start time per env (the first axis of the batch shape);
         ``ok[env]`` is cleared where anything carried is not finite after
-        the step. None (nothing done) where a torque-level robot's state is not finite.
+        the step. None (nothing done) where the sum of a torque-level robot's states is not
+        finite (the models then take their numpy loops).
         """
         shape, M = self.shape, self.M
         o_robot = np.empty(shape + (6,))
@@ -206,13 +218,14 @@ class RolePlan:
         r2, c2 = _c(robot).reshape(M, 6), _c(command).reshape(M, 2)
         o_r2, o_u2, o_F2 = o_robot.reshape(M, 6), o_u.reshape(M, 2), o_F.reshape(M, 2)
         off = _NONE2 if offset is None else offset.reshape(M, 2)
-        if not _kernels.role_pack_kernel(
+        kind = self.kind
+        if kind != _kernels.ROLE_KINEMATIC and not math.isfinite(robot.sum()):
+            return None  # the models' own rule (hold_torque, leader_period): the numpy loop
+        _kernels.role_pack_kernel(
             self.rint, self.T, r2, c2, E, F_hat, z_d, vd_prev, t, *self.args, off, self.alim,
             self.inp, self.state, o_r2, o_u2,
-        ):  # fmt: skip
-            return None
+        )  # fmt: skip
         gains, fpars, ipars, F_time, leaves, tp = self.kpars
-        kind = self.kind
         if kind == _kernels.ROLE_TORQUE:
             _kernels.torque_hold_kernel(o_r2, self.inp, fpars, ipars, F_time, leaves, tp, o_F2)
         elif kind == _kernels.ROLE_VELOCITY:
@@ -252,8 +265,8 @@ def _leaves_unchanged(fields: list, held: tuple, values: tuple, frozen: tuple) -
 
 def _plant_sources(plant: Plant, shape: tuple[int, ...], checks: list):
     return (
-        _source(None, "d", plant.d, shape, 1, checks),
-        _source(None, "inertia_diag", plant.inertia_diag, shape, 2, checks),
+        _source(plant, "d", plant.d, shape, 1, checks),
+        _source(plant, "inertia_diag", plant.inertia_diag, shape, 2, checks),
     )
 
 
@@ -276,8 +289,8 @@ def torque_plan(model, plant: Plant, dist: Disturbance, shape, dt: float, has_of
     )
     d, P = _plant_sources(plant, shape, checks)
     return RolePlan(
-        _kernels.ROLE_TORQUE, plant, dist, shape, has_offset, T=dt, checks=checks, d=d, P=P,
-        alim=_limit(model.settings.u_max, shape), fpars=fpars, ipars=ipars, packed=packed,
+        _kernels.ROLE_TORQUE, model, plant, dist, shape, has_offset, T=dt, checks=checks,
+        d=d, P=P, alim=_limit(model.settings.u_max, shape), fpars=fpars, ipars=ipars, packed=packed,
         width=12,
     )  # fmt: skip
 
@@ -302,8 +315,8 @@ def velocity_plan(model, plant: Plant, dist: Disturbance, shape, dt: float, has_
     logidx[_kernels.LOG_KEYS.index("u")] = 0
     logidx[_kernels.LOG_KEYS.index("F_bar")] = 1
     return RolePlan(
-        _kernels.ROLE_VELOCITY, plant, dist, shape, has_offset, T=dt, checks=checks, d=d, P=P,
-        alim=_limit(model.limit, shape), fpars=fpars, ipars=ipars, packed=packed,
+        _kernels.ROLE_VELOCITY, model, plant, dist, shape, has_offset, T=dt, checks=checks,
+        d=d, P=P, alim=_limit(model.limit, shape), fpars=fpars, ipars=ipars, packed=packed,
         gains=atsmc.kernel_gains, width=19, logbuf=np.empty((2, n, M, 2)), logidx=logidx,
     )  # fmt: skip
 
@@ -313,11 +326,11 @@ def kinematic_plan(model, plant: Plant, dist: Disturbance, shape, dt: float, has
     if has_offset:
         raise NoPlan("a kinematic robot has no torque input")
     checks: list = []
-    d = _source(None, "d", plant.d, shape, 1, checks)
+    d = _source(plant, "d", plant.d, shape, 1, checks)
     fpars = np.array([float(dt)])
     ipars = np.array([int(model.settings.kinematic_substeps)], dtype=np.int64)
     return RolePlan(
-        _kernels.ROLE_KINEMATIC, plant, dist, shape, False, T=dt, checks=checks, d=d,
+        _kernels.ROLE_KINEMATIC, model, plant, dist, shape, False, T=dt, checks=checks, d=d,
         P=_NONE2, alim=_NONE2, fpars=fpars, ipars=ipars,
     )  # fmt: skip
 
