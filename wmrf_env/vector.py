@@ -22,6 +22,7 @@ with its own Generator, so sub-env ``i`` reproduces a single env reset with the 
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal, get_args
 
 import numpy as np
@@ -132,10 +133,10 @@ class FormationVectorEnv(VectorEnv):
             info["formation_error"] = eng.formation_error().copy()
             info["leader_age"] = self.task.link_age().copy()  # s, the followers' leader state
         r = np.array([""] * self.num_envs if reasons is None else reasons, dtype=object)
-        codes = np.zeros(self.num_envs, dtype=np.int64)
-        for name, code in TERMINATION_CODES.items():
-            if code:
-                codes[r == name] = code
+        if reasons is None:
+            codes = np.zeros(self.num_envs, dtype=np.int64)
+        else:  # a name not in TERMINATION_CODES (none is made) would get 0, as "" does
+            codes = np.array([TERMINATION_CODES.get(x, 0) for x in reasons], dtype=np.int64)
         info["termination_code"] = codes
         info["termination_reason"] = r
         info["_termination_reason"] = r != ""
@@ -190,7 +191,7 @@ class FormationVectorEnv(VectorEnv):
         if a.shape != (B, 2 * R):
             raise ValueError(f"actions must have shape {(B, 2 * R)}, got {a.shape}")
         a = a.astype(np.float64)
-        if not np.all(np.isfinite(a)):
+        if not math.isfinite(a.sum()) and not np.all(np.isfinite(a)):  # a finite sum: all are
             bad = np.nonzero(~np.isfinite(a).all(axis=1))[0].tolist()
             raise ValueError(f"actions must be finite; non-finite rows {bad}")
         resetting = self._needs_reset.copy()
