@@ -133,10 +133,10 @@ class FormationVectorEnv(VectorEnv):
             info["formation_error"] = eng.formation_error().copy()
             info["leader_age"] = self.task.link_age().copy()  # s, the followers' leader state
         r = np.array([""] * self.num_envs if reasons is None else reasons, dtype=object)
-        if reasons is None:
-            codes = np.zeros(self.num_envs, dtype=np.int64)
-        else:  # a name not in TERMINATION_CODES (none is made) would get 0, as "" does
-            codes = np.array([TERMINATION_CODES.get(x, 0) for x in reasons], dtype=np.int64)
+        codes = np.zeros(self.num_envs, dtype=np.int64)
+        for name, code in TERMINATION_CODES.items():
+            if code:
+                codes[r == name] = code
         info["termination_code"] = codes
         info["termination_reason"] = r
         info["_termination_reason"] = r != ""
