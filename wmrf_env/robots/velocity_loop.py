@@ -273,26 +273,32 @@ def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _pack_terms(terms, batch: tuple[int, ...], B: int) -> tuple[np.ndarray, np.ndarray]:
-    """The leaves' kinds and parameters as the kernel reads them: (L, 3) ints, (B, 2, K, 3)."""
+    """The leaves' kinds and parameters as the kernel reads them: (L, 3) ints, (B, 2, K, 3).
+
+    Each leaf's block holds its K terms per channel: ``(value, 0, 1)`` for a constant,
+    ``(amp, freq, phase)`` for sinusoids, ``(amp, centre, width)`` for Gaussian bumps, each
+    field broadcast to the batch (copied into one C-contiguous array).
+    """
     leaves, blocks, k0 = [], [], 0
     for t in terms:
         if isinstance(t, ConstantDisturbance):
             v = np.asarray(t.value, dtype=float)[..., None]
-            blk, kind = np.stack((v, np.zeros_like(v), np.ones_like(v)), axis=-1), 0
+            fields, kind = (v, 0.0, 1.0), 0
         elif isinstance(t, SinusoidDisturbance):
-            blk, kind = np.stack(np.broadcast_arrays(t.amp, t.freq, t.phase), axis=-1), 1
+            fields, kind = (t.amp, t.freq, t.phase), 1
         else:
-            blk, kind = np.stack(np.broadcast_arrays(t.amp, t.center, t.width), axis=-1), 2
-        K = blk.shape[-2]
-        if blk.shape[:-3] != batch:
-            blk = np.broadcast_to(blk, batch + (2, K, 3))
+            fields, kind = (t.amp, t.center, t.width), 2
+        K = np.broadcast_shapes(*(np.shape(f) for f in fields))[-1]
         leaves.append((kind, k0, K))
-        blocks.append(blk.reshape(B, 2, K, 3))
+        blocks.append(fields)
         k0 += K
     if not blocks:
         return _NO_LEAVES.copy(), np.zeros((B, 2, 1, 3))
-    tp = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
-    return np.array(leaves, dtype=np.int64), np.array(tp, dtype=float, order="C")
+    tp = np.empty((B, 2, k0, 3))
+    for (_, lo, K), fields in zip(leaves, blocks):
+        for c, f in enumerate(fields):
+            tp[:, :, lo : lo + K, c] = np.broadcast_to(f, batch + (2, K)).reshape(B, 2, K)
+    return np.array(leaves, dtype=np.int64), tp
 
 
 #: the parameter fields of each kind of kernel leaf, in :func:`_pack_terms`' order
