@@ -149,6 +149,11 @@ class FormationVectorEnv(VectorEnv):
 
     # -- API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        """Reset every sub-env (env i seeded ``seed + i``, or by ``seed[i]``).
+
+        ``options`` is accepted and ignored: there are no reset options (see
+        ``docs/environments.md``).
+        """
         if seed is not None:
             if isinstance(seed, (bool, np.bool_)) or not (
                 isinstance(seed, (int, np.integer)) or hasattr(seed, "__iter__")
