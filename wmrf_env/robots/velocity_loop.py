@@ -279,8 +279,11 @@ def _pack_terms(terms, batch: tuple[int, ...], B: int) -> tuple[np.ndarray, np.n
     ``(amp, freq, phase)`` for sinusoids, ``(amp, centre, width)`` for Gaussian bumps, each
     field broadcast to the batch (copied into one C-contiguous array).
     """
-    leaves, blocks, k0 = [], [], 0
+    leaves: list[tuple[int, int, int]] = []
+    blocks: list[tuple[Any, ...]] = []
+    k0 = 0
     for t in terms:
+        fields: tuple[Any, ...]
         if isinstance(t, ConstantDisturbance):
             v = np.asarray(t.value, dtype=float)[..., None]
             fields, kind = (v, 0.0, 1.0), 0
