@@ -411,7 +411,7 @@ class FormationEngine:
         Returns which envs stepped to a finite state (B,) (:meth:`finite_rows`); the others
         keep their state and time from before the step (:meth:`restore_rows`). With the
         kernels enabled and built-in robot models, both roles step by their prepared plans
-        (:mod:`wmrf_env.robots.plans`): one kernel call each, the same results.
+        (:mod:`wmrf_env.robots.plans`, three kernel calls per role): the same results.
         """
         if _compiled.ENABLED and self.n:
             finite = self._planned_step(leader_cmd, follower_cmd)
@@ -425,16 +425,18 @@ class FormationEngine:
         return finite
 
     def _plan(self, role: str, model: RobotModel, plant, dist, shape, offset) -> RolePlan | None:
-        """The role's plan for these objects (kept while :meth:`RolePlan.valid`), or None."""
-        has_offset = offset is not None
+        """The role's plan for these objects (kept while :meth:`RolePlan.valid`), or None.
+
+        None is remembered for the objects it was found for: not tried again at every step.
+        """
+        now = (model, plant, dist, shape, offset is not None)
         key, plan = self._plans.get(role, (None, None))
-        if plan is not None and plan.valid(model, plant, dist, shape, has_offset):
-            return plan
-        now = (model, plant, dist, shape, has_offset)
-        same = key is not None and all(a is b for a, b in zip(key[:3], now)) and key[3:] == now[3:]
-        if plan is None and same:
-            return None  # these objects have no plan: not tried again at every step
-        plan = role_plan(model, plant, dist, shape, self.dt, has_offset)
+        if plan is not None:
+            if plan.valid(*now):
+                return plan
+        elif key is not None and all(a is b for a, b in zip(key[:3], now)) and key[3:] == now[3:]:
+            return None
+        plan = role_plan(model, plant, dist, shape, self.dt, now[4])
         self._plans[role] = (now, plan)
         return plan
 
@@ -458,27 +460,22 @@ class FormationEngine:
             return None
         ok = np.ones(B, dtype=bool)
         lstep = lp.run(self.leader, self.leader_aux, lcmd, self.t, offset, ok)
-        fstep = (
-            None
-            if lstep is None
-            else fp.run(self.followers, self.follower_aux, fcmd, self.t, None, ok)
-        )
-        if lstep is None or fstep is None:
+        if lstep is None:
             return None
-        old = (self.t, self.k, self.leader, self.followers, self.leader_aux, self.follower_aux)
+        fstep = fp.run(self.followers, self.follower_aux, fcmd, self.t, None, ok)
+        if fstep is None:
+            return None
+        # the state before the step is the snapshot: the plans wrote new arrays
+        snap: dict = {k: getattr(self, k) for k in self._SNAPSHOT}
+        snap.update(leader_aux=self.leader_aux, follower_aux=self.follower_aux)
         self.leader, self.leader_aux = lstep.robot, lstep.aux
         self.followers, self.follower_aux = fstep.robot, fstep.aux
         self.k = self.k + 1
         self.t = self.k * self.dt
         self._derived = None
         self.stats = StepStats(lstep.u, lstep.F, fstep.u, fstep.F)
-        if not ok.all():  # as restore_rows from a snapshot taken before the step
-            rows = np.nonzero(~ok)[0]
-            t, k, leader, followers, laux, faux = old
-            self.t[rows], self.k[rows] = t[rows], k[rows]
-            self.leader[rows], self.followers[rows] = leader[rows], followers[rows]
-            for cur, prev in zip((*self.leader_aux, *self.follower_aux), (*laux, *faux)):
-                cur[rows] = prev[rows]
+        if not ok.all():
+            self.restore_rows(snap, np.nonzero(~ok)[0])
         return ok
 
     def leader_estimate(self) -> np.ndarray:

@@ -13,7 +13,8 @@ and the finiteness check. The same kernels run on the same values as in the mode
 
 A plan holds for the plant, disturbance and batch shape it was made for while the objects
 it read are still in place: :meth:`RolePlan.valid` checks their identities and, for the
-disturbance's packed parameters, that they are unchanged (as the kernels' caches do, see
+disturbance's packed parameters and the arrays it copied, that they are unchanged (the
+packed parameters as the kernels' caches check them, see
 :func:`~wmrf_env.robots.velocity_loop._unchanged`). The engine makes a new plan otherwise.
 """
 
@@ -31,13 +32,18 @@ from wmrf_env.robots.base import Plant, RobotStep
 from wmrf_env.robots.kinematic import KinematicRobot
 from wmrf_env.robots.torque import TorqueRobot
 from wmrf_env.robots.velocity_loop import (
-    _frozen,
-    _leaf_fields,
+    _NO_LEAVES,
+    _NO_LOG,
+    _NO_LOGBUF,
+    _NO_TP,
+    _unchanged,
     _values,
     compile_disturbance,
+    hold_pars,
     inner_steps,
-    kernel_pars,
+    leaf_snapshot,
     packed_disturbance,
+    period_pars,
 )
 from wmrf_env.robots.velocity_tracked import VelocityTrackedRobot
 
@@ -45,16 +51,10 @@ _NONE2 = np.zeros((0, 2))
 _NONE1 = np.zeros(0)
 _NO_GAINS = np.zeros((8, 2))
 _NO_LOGIDX = np.full(7, -1, dtype=np.int64)
-_NO_LOGBUF = np.zeros((0, 0, 0, 2))
 
 
 class NoPlan(Exception):
     """A model, plant or disturbance a plan does not take (the model's ``step`` runs)."""
-
-
-_NO_FTIME = np.zeros((0, 0, 2))
-_NO_LEAVES = np.zeros((0, 3), dtype=np.int64)
-_NO_TP = np.zeros((1, 2, 1, 3))
 
 
 class _Packed(NamedTuple):
@@ -63,7 +63,7 @@ class _Packed(NamedTuple):
     F_time: np.ndarray
     leaves: np.ndarray
     tp: np.ndarray
-    leaf_check: tuple | None  # (fields, held, values, frozen) of the packed leaves
+    leaf_check: tuple | None  # _unchanged's (fields, held, values) of the packed leaves
     scale: np.ndarray | None
     coul: np.ndarray | None
     visc: np.ndarray | None
@@ -79,9 +79,7 @@ def _pack(dist: Disturbance, shape: tuple[int, ...], n: int, checks: list) -> tu
     F_time, leaves, tp, mode = packed_disturbance(parts, shape, n, None)
     leaf_check = None
     if parts.terms is not None and not isinstance(parts.source, (PaperDisturbance, NoDisturbance)):
-        fields = _leaf_fields(parts.terms)
-        held = tuple(getattr(leaf, f) for leaf, f in fields)
-        leaf_check = (fields, held, tuple(map(_values, held)), tuple(map(_frozen, held)))
+        leaf_check = leaf_snapshot(parts.terms)
     scale = coul = visc = None
     if parts.scale is not None:  # compile_disturbance took dist.scale
         scale = _source(dist, "scale", parts.scale, shape, 1, checks)
@@ -151,7 +149,7 @@ class RolePlan:
         M = self.M = math.prod(shape)
         self.T = float(T)
         self.checks = checks
-        pk = packed or _Packed(_NO_FTIME, _NO_LEAVES, _NO_TP, None, None, None, None)
+        pk = packed or _Packed(_NO_LOG, _NO_LEAVES, _NO_TP, None, None, None, None)
         self.leaf_check = pk.leaf_check
         self.rint = np.array(
             [kind, math.prod(shape[1:]), has_offset, pk.scale is not None, pk.coul is not None],
@@ -186,7 +184,7 @@ class RolePlan:
             if values is not None and _values(held) != values:
                 return False
         lc = self.leaf_check
-        return lc is None or _leaves_unchanged(*lc)
+        return lc is None or _unchanged(*lc)
 
     def run(
         self,
@@ -204,10 +202,12 @@ class RolePlan:
         the step. None (nothing done) where the sum of a torque-level robot's states is not
         finite (the models then take their numpy loops).
         """
-        shape, M = self.shape, self.M
+        kind, shape, M = self.kind, self.shape, self.M
+        if kind != _kernels.ROLE_KINEMATIC and not math.isfinite(robot.sum()):
+            return None  # the models' own rule (hold_torque, leader_period): the numpy loop
         o_robot = np.empty(shape + (6,))
         o_u, o_F = np.empty(shape + (2,)), np.empty(shape + (2,))
-        velocity = self.kind == _kernels.ROLE_VELOCITY
+        velocity = kind == _kernels.ROLE_VELOCITY
         if velocity:
             E, F_hat, z_d, vd_prev = (_c(a).reshape(M, 2) for a in aux)
             new = tuple(np.empty(shape + (2,)) for _ in range(4))
@@ -218,9 +218,6 @@ class RolePlan:
         r2, c2 = _c(robot).reshape(M, 6), _c(command).reshape(M, 2)
         o_r2, o_u2, o_F2 = o_robot.reshape(M, 6), o_u.reshape(M, 2), o_F.reshape(M, 2)
         off = _NONE2 if offset is None else offset.reshape(M, 2)
-        kind = self.kind
-        if kind != _kernels.ROLE_KINEMATIC and not math.isfinite(robot.sum()):
-            return None  # the models' own rule (hold_torque, leader_period): the numpy loop
         _kernels.role_pack_kernel(
             self.rint, self.T, r2, c2, E, F_hat, z_d, vd_prev, t, *self.args, off, self.alim,
             self.inp, self.state, o_r2, o_u2,
@@ -248,21 +245,6 @@ def _c(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=float)
 
 
-def _leaves_unchanged(fields: list, held: tuple, values: tuple, frozen: tuple) -> bool:
-    """:func:`~wmrf_env.robots.velocity_loop._unchanged`, ownership known from the packing.
-
-    An array that owned its data still does: a field that still holds a read-only array
-    packed as frozen is unchanged; any other is compared by value.
-    """
-    for (leaf, name), ref, val, fz in zip(fields, held, values, frozen):
-        a = getattr(leaf, name)
-        if a is ref and fz and not a.flags.writeable:
-            continue
-        if _values(a) != val:
-            return False
-    return True
-
-
 def _plant_sources(plant: Plant, shape: tuple[int, ...], checks: list):
     return (
         _source(plant, "d", plant.d, shape, 1, checks),
@@ -282,11 +264,7 @@ def torque_plan(model, plant: Plant, dist: Disturbance, shape, dt: float, has_of
     h = dt / substeps
     checks: list = []
     parts, mode, packed = _pack(dist, shape, substeps, checks)
-    cv = parts.coulomb_viscous
-    fpars, ipars = kernel_pars(
-        (h, 1.0 if cv is None else cv.v_eps),
-        (substeps, mode, cv is not None, parts.scale is not None),
-    )
+    fpars, ipars = hold_pars(h, substeps, parts, mode)
     d, P = _plant_sources(plant, shape, checks)
     return RolePlan(
         _kernels.ROLE_TORQUE, model, plant, dist, shape, has_offset, T=dt, checks=checks,
@@ -298,17 +276,10 @@ def torque_plan(model, plant: Plant, dist: Disturbance, shape, dt: float, has_of
 def velocity_plan(model, plant: Plant, dist: Disturbance, shape, dt: float, has_offset: bool):
     """The plan of :class:`~wmrf_env.robots.velocity_tracked.VelocityTrackedRobot`."""
     atsmc = model.loop
-    cfg = atsmc.config
-    n = inner_steps(dt, cfg.dt)
+    n = inner_steps(dt, atsmc.config.dt)
     checks: list = []
     parts, mode, packed = _pack(dist, shape, n, checks)
-    cv = parts.coulomb_viscous
-    umax = (np.inf, np.inf) if atsmc.u_max is None else atsmc.u_max
-    fpars, ipars = kernel_pars(
-        (cfg.dt, cfg.boundary_layer, 1.0 if cv is None else cv.v_eps, *map(float, umax)),
-        (n, cfg.adaptation, _kernels.AW_MODES[cfg.anti_windup], atsmc.u_max is not None,
-         has_offset, mode, cv is not None, parts.scale is not None),
-    )  # fmt: skip
+    fpars, ipars = period_pars(atsmc, parts, n, has_offset, mode)
     d, P = _plant_sources(plant, shape, checks)
     M = math.prod(shape)
     logidx = np.full(len(_kernels.LOG_KEYS), -1, dtype=np.int64)

@@ -15,7 +15,7 @@ from wmrf_env.robots.velocity_loop import (
     CompiledDisturbance,
     compile_disturbance,
     fill_columns,
-    kernel_pars,
+    hold_pars,
     packed_disturbance,
     scale_and_friction_columns,
 )
@@ -77,11 +77,7 @@ def _compiled_hold(state, u, t, dt, substeps, plant, parts: CompiledDisturbance)
         )
 
     F_time, leaves, tp, mode = packed_disturbance(parts, batch, substeps, time_only)
-    cv = parts.coulomb_viscous
-    fpars, ipars = kernel_pars(
-        (h, 1.0 if cv is None else cv.v_eps),
-        (substeps, mode, cv is not None, parts.scale is not None),
-    )
+    fpars, ipars = hold_pars(h, substeps, parts, mode)
     F_mean = np.empty((B, 2))
     _kernels.torque_hold_kernel(st, inp, fpars, ipars, F_time, leaves, tp, F_mean)
     return st.reshape(batch + (6,)), F_mean.reshape(batch + (2,))

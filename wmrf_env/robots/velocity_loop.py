@@ -329,9 +329,11 @@ def _values(a) -> tuple:
     return (a.shape, a.dtype.str, a.tobytes())
 
 
-def _frozen(a) -> bool:
-    """A read-only array that owns its data (see :func:`wmrf_env.disturbances.freeze`)."""
-    return isinstance(a, np.ndarray) and a.flags.owndata and not a.flags.writeable
+def leaf_snapshot(terms) -> tuple[list, tuple, tuple]:
+    """``(fields, arrays, values)`` of the leaves' parameters, for :func:`_unchanged`."""
+    fields = _leaf_fields(terms)
+    arrays = tuple(getattr(leaf, name) for leaf, name in fields)
+    return fields, arrays, tuple(map(_values, arrays))
 
 
 def _unchanged(fields: list, held: tuple, values: tuple) -> bool:
@@ -344,8 +346,10 @@ def _unchanged(fields: list, held: tuple, values: tuple) -> bool:
     """
     for (leaf, name), ref, val in zip(fields, held, values):
         a = getattr(leaf, name)
-        if a is ref and _frozen(a):
-            continue
+        if a is ref and isinstance(a, np.ndarray):
+            f = a.flags  # frozen: read-only and owning its data
+            if f.owndata and not f.writeable:
+                continue
         if _values(a) != val:
             return False
     return True
@@ -368,9 +372,7 @@ def _pack_terms_cached(terms, batch: tuple[int, ...]) -> tuple[np.ndarray, np.nd
             if key in _PACKED:
                 _PACKED.move_to_end(key)
         return hit[4]
-    fields = _leaf_fields(terms)
-    arrays = tuple(getattr(leaf, name) for leaf, name in fields)
-    values = tuple(map(_values, arrays))
+    fields, arrays, values = leaf_snapshot(terms)
     out = _pack_terms(terms, batch, math.prod(batch))
     for a in out:
         a.flags.writeable = False  # shared between calls: the kernels only read them
@@ -402,6 +404,26 @@ def kernel_pars(floats: tuple, ints: tuple) -> tuple[np.ndarray, np.ndarray]:
     f, i = np.array(floats, dtype=float), np.array(ints, dtype=np.int64)
     f.flags.writeable = i.flags.writeable = False
     return f, i
+
+
+def hold_pars(h: float, substeps: int, parts: CompiledDisturbance, mode: int):
+    """``(fpars, ipars)`` of :func:`~wmrf_env.robots._kernels.torque_hold_kernel`."""
+    cv = parts.coulomb_viscous
+    return kernel_pars(
+        (h, 1.0 if cv is None else cv.v_eps),
+        (substeps, mode, cv is not None, parts.scale is not None),
+    )
+
+
+def period_pars(atsmc: ATSMC, parts: CompiledDisturbance, n: int, has_offset: bool, mode: int):
+    """``(fpars, ipars)`` of :func:`~wmrf_env.robots._kernels.leader_period_kernel`."""
+    cfg, cv = atsmc.config, parts.coulomb_viscous
+    umax = (np.inf, np.inf) if atsmc.u_max is None else atsmc.u_max
+    return kernel_pars(
+        (cfg.dt, cfg.boundary_layer, 1.0 if cv is None else cv.v_eps, *map(float, umax)),
+        (n, cfg.adaptation, _kernels.AW_MODES[cfg.anti_windup], atsmc.u_max is not None,
+         has_offset, mode, cv is not None, parts.scale is not None),
+    )  # fmt: skip
 
 
 def fill_columns(inp: np.ndarray, batch: tuple[int, ...], a, lo: int, w: int) -> None:
@@ -486,13 +508,7 @@ def _compiled_period(
         return parts.time(t0 + tau[..., 0], vd_prev + slope * tau)
 
     F_time, leaves, tp, mode = packed_disturbance(parts, batch, n, time_only)
-    cv = parts.coulomb_viscous
-    umax = (np.inf, np.inf) if atsmc.u_max is None else atsmc.u_max
-    fpars, ipars = kernel_pars(
-        (cfg.dt, cfg.boundary_layer, 1.0 if cv is None else cv.v_eps, *map(float, umax)),
-        (n, cfg.adaptation, _kernels.AW_MODES[cfg.anti_windup], atsmc.u_max is not None,
-         torque_offset is not None, mode, cv is not None, parts.scale is not None),
-    )  # fmt: skip
+    fpars, ipars = period_pars(atsmc, parts, n, torque_offset is not None, mode)
     sinks: list[Any] = []  # arrays, or sinks with a shape
     idx = [-1] * len(_kernels.LOG_KEYS)
     if log is not None:
